@@ -1,0 +1,366 @@
+//! The shared header and version check for every file pitwall writes, and atomic writes.
+//!
+//! Every artefact carries a [`Header`]: `schema` (e.g. `pitwall.sysid.params`), an integer
+//! `version`, `pitwall_version`, `created_utc`, `inputs` (path + SHA-256) and `config` (the
+//! settings used). Where it goes depends on the container:
+//! JSON/TOML: a top-level `header` table; Parquet: the key-value metadata (key `pitwall`);
+//! CSV/Markdown: a `# key: value` block; plots: a sidecar `.json`; MCAP: a metadata record.
+//!
+//! Writes go to a temporary file in the destination directory and are renamed into place, so
+//! a failed run never leaves a half-written artefact.
+
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+/// Errors of reading or writing an artefact.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ArtefactError {
+    /// An I/O failure on `path`.
+    #[error("{path}: {source}")]
+    Io {
+        /// The file that failed.
+        path: PathBuf,
+        /// The underlying error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file's schema is not the one the reader expects.
+    #[error("{path}: schema is `{found}`, expected `{expected}`: pass a {expected} file")]
+    WrongSchema {
+        /// The file.
+        path: PathBuf,
+        /// Schema in the file.
+        found: String,
+        /// Schema the reader expects.
+        expected: String,
+    },
+    /// The file is newer than this build can read.
+    #[error(
+        "{path}: schema {schema} v{found}; this build reads <= v{max}: upgrade pitwall or re-create the file"
+    )]
+    TooNew {
+        /// The file.
+        path: PathBuf,
+        /// Schema name.
+        schema: String,
+        /// Version in the file.
+        found: u32,
+        /// Newest version this build reads.
+        max: u32,
+    },
+    /// The file has no pitwall header.
+    #[error("{path}: no pitwall header ({what}); was it written by pitwall?")]
+    NoHeader {
+        /// The file.
+        path: PathBuf,
+        /// What was missing.
+        what: String,
+    },
+    /// The header or body could not be (de)serialised.
+    #[error("{path}: {message}")]
+    Format {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+}
+
+/// A file an artefact was made from.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct InputRef {
+    /// Path as given by the user.
+    pub path: String,
+    /// SHA-256 of the file's bytes (hex), or empty when the input is not a file.
+    pub sha256: String,
+}
+
+/// The header every pitwall artefact carries.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    /// Schema name, e.g. `pitwall.gp.model`.
+    pub schema: String,
+    /// Schema version (integer; a rename, removal or unit change bumps it).
+    pub version: u32,
+    /// Version of pitwall that wrote the file.
+    pub pitwall_version: String,
+    /// Creation time, RFC 3339 UTC. Empty for deterministic recordings (see [`Header::new`]).
+    #[serde(default)]
+    pub created_utc: String,
+    /// Input files with their SHA-256.
+    #[serde(default)]
+    pub inputs: Vec<InputRef>,
+    /// The settings used.
+    #[serde(default)]
+    pub config: serde_json::Value,
+}
+
+impl Header {
+    /// A header for `schema` v`version`, stamped with the current time.
+    ///
+    /// If the environment variable `SOURCE_DATE_EPOCH` is set (the reproducible-builds
+    /// convention), its value is used as the creation time instead, so that two runs with the
+    /// same inputs and seed give byte-identical files.
+    pub fn new(schema: &str, version: u32) -> Self {
+        Self {
+            schema: schema.to_string(),
+            version,
+            pitwall_version: env!("CARGO_PKG_VERSION").to_string(),
+            created_utc: now_utc(),
+            inputs: Vec::new(),
+            config: serde_json::Value::Null,
+        }
+    }
+
+    /// Adds an input file (hashing it; an unreadable file gets an empty hash).
+    pub fn with_input(mut self, path: &Path) -> Self {
+        let sha256 = sha256_file(path).unwrap_or_default();
+        self.inputs.push(InputRef {
+            path: path.display().to_string(),
+            sha256,
+        });
+        self
+    }
+
+    /// Adds several input files.
+    pub fn with_inputs<P: AsRef<Path>>(mut self, paths: &[P]) -> Self {
+        for p in paths {
+            self = self.with_input(p.as_ref());
+        }
+        self
+    }
+
+    /// Sets the configuration record.
+    pub fn with_config<C: Serialize>(mut self, config: &C) -> Self {
+        self.config = serde_json::to_value(config).unwrap_or(serde_json::Value::Null);
+        self
+    }
+
+    /// Checks that this header is `expected` at a version this build reads.
+    pub fn check(&self, path: &Path, expected: &str, max_version: u32) -> Result<(), ArtefactError> {
+        if self.schema != expected {
+            return Err(ArtefactError::WrongSchema {
+                path: path.to_path_buf(),
+                found: self.schema.clone(),
+                expected: expected.to_string(),
+            });
+        }
+        if self.version > max_version {
+            return Err(ArtefactError::TooNew {
+                path: path.to_path_buf(),
+                schema: self.schema.clone(),
+                found: self.version,
+                max: max_version,
+            });
+        }
+        Ok(())
+    }
+
+    /// The header as a `# key: value` comment block (CSV, Markdown).
+    pub fn to_comment_block(&self) -> String {
+        let mut s = String::new();
+        s.push_str(&format!("# schema: {}\n", self.schema));
+        s.push_str(&format!("# version: {}\n", self.version));
+        s.push_str(&format!("# pitwall_version: {}\n", self.pitwall_version));
+        s.push_str(&format!("# created_utc: {}\n", self.created_utc));
+        for i in &self.inputs {
+            s.push_str(&format!("# input: {} sha256={}\n", i.path, i.sha256));
+        }
+        if !self.config.is_null() {
+            s.push_str(&format!("# config: {}\n", self.config));
+        }
+        s
+    }
+
+    /// The header as compact JSON (Parquet key-value metadata, MCAP metadata).
+    pub fn to_json(&self) -> String {
+        serde_json::to_string(self).expect("header serialises")
+    }
+}
+
+/// Current UTC time in RFC 3339, or `SOURCE_DATE_EPOCH` when set.
+pub fn now_utc() -> String {
+    if let Ok(v) = std::env::var("SOURCE_DATE_EPOCH") {
+        if let Ok(secs) = v.trim().parse::<i64>() {
+            if let Some(t) = chrono::DateTime::from_timestamp(secs, 0) {
+                return t.to_rfc3339_opts(chrono::SecondsFormat::Secs, true);
+            }
+        }
+    }
+    chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
+}
+
+/// SHA-256 of a file, hex encoded.
+pub fn sha256_file(path: &Path) -> Result<String, ArtefactError> {
+    let io = |source| ArtefactError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut f = std::fs::File::open(path).map_err(io)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = f.read(&mut buf).map_err(io)?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex(&h.finalize()))
+}
+
+/// SHA-256 of bytes, hex encoded.
+pub fn sha256_bytes(bytes: &[u8]) -> String {
+    hex(&Sha256::digest(bytes))
+}
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Writes a file atomically: `write` fills a temporary file next to `path`, which is then
+/// renamed onto `path`. On error nothing is left behind. Parent directories are created.
+pub fn write_atomic<F>(path: &Path, write: F) -> Result<(), ArtefactError>
+where
+    F: FnOnce(&mut std::fs::File) -> std::io::Result<()>,
+{
+    let io = |source| ArtefactError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = match path.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    std::fs::create_dir_all(&dir).map_err(io)?;
+    let mut tmp = tempfile::Builder::new()
+        .prefix(".pitwall-")
+        .suffix(".tmp")
+        .tempfile_in(&dir)
+        .map_err(io)?;
+    write(tmp.as_file_mut()).map_err(io)?;
+    tmp.as_file_mut().flush().map_err(io)?;
+    tmp.as_file().sync_all().map_err(io)?;
+    tmp.persist(path).map_err(|e| io(e.error))?;
+    Ok(())
+}
+
+/// Writes bytes atomically (see [`write_atomic`]).
+pub fn write_bytes_atomic(path: &Path, bytes: &[u8]) -> Result<(), ArtefactError> {
+    write_atomic(path, |f| f.write_all(bytes))
+}
+
+/// An artefact stored as JSON with a top-level `header`.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct JsonArtefact<T> {
+    /// The header.
+    pub header: Header,
+    /// The body.
+    #[serde(flatten)]
+    pub body: T,
+}
+
+/// Writes `body` as pretty JSON with `header`, atomically.
+pub fn write_json<T: Serialize>(path: &Path, header: &Header, body: &T) -> Result<(), ArtefactError> {
+    #[derive(Serialize)]
+    struct Out<'a, T> {
+        header: &'a Header,
+        #[serde(flatten)]
+        body: &'a T,
+    }
+    let text = serde_json::to_string_pretty(&Out { header, body }).map_err(|e| ArtefactError::Format {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    write_bytes_atomic(path, format!("{text}\n").as_bytes())
+}
+
+/// Reads a JSON artefact, checking its schema and version.
+pub fn read_json<T: for<'de> Deserialize<'de>>(
+    path: &Path,
+    schema: &str,
+    max_version: u32,
+) -> Result<(Header, T), ArtefactError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ArtefactError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| ArtefactError::Format {
+        path: path.to_path_buf(),
+        message: format!("not valid JSON: {e}"),
+    })?;
+    let header: Header = match value.get("header") {
+        Some(h) => serde_json::from_value(h.clone()).map_err(|e| ArtefactError::Format {
+            path: path.to_path_buf(),
+            message: format!("bad header: {e}"),
+        })?,
+        None => {
+            return Err(ArtefactError::NoHeader {
+                path: path.to_path_buf(),
+                what: "no `header` object".into(),
+            });
+        }
+    };
+    header.check(path, schema, max_version)?;
+    let body: T = serde_json::from_value(value).map_err(|e| ArtefactError::Format {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    Ok((header, body))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, PartialEq, Serialize, Deserialize)]
+    struct Body {
+        a: f64,
+        names: Vec<String>,
+    }
+
+    #[test]
+    fn json_round_trip_and_version_check() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("x.json");
+        let body = Body {
+            a: 1.5,
+            names: vec!["vy".into()],
+        };
+        let h = Header::new("pitwall.test", 2).with_config(&serde_json::json!({"k": 1}));
+        write_json(&p, &h, &body).unwrap();
+        let (h2, b2): (Header, Body) = read_json(&p, "pitwall.test", 2).unwrap();
+        assert_eq!(h2, h);
+        assert_eq!(b2, body);
+        let e = read_json::<Body>(&p, "pitwall.test", 1).unwrap_err();
+        assert!(matches!(e, ArtefactError::TooNew { found: 2, max: 1, .. }), "{e}");
+        let e = read_json::<Body>(&p, "pitwall.other", 9).unwrap_err();
+        assert!(matches!(e, ArtefactError::WrongSchema { .. }), "{e}");
+    }
+
+    #[test]
+    fn failed_atomic_write_leaves_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("out.bin");
+        let r = write_atomic(&p, |f| {
+            f.write_all(b"half")?;
+            Err(std::io::Error::other("boom"))
+        });
+        assert!(r.is_err());
+        assert!(!p.exists());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn sha256_of_known_bytes() {
+        // SHA-256("abc") from FIPS 180-2, appendix B.1.
+        assert_eq!(
+            sha256_bytes(b"abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+    }
+}

@@ -1,0 +1,1 @@
+//! Missing-effect discovery: where model and measurement disagree, which named effect explains it.

@@ -1,0 +1,1 @@
+//! Feature-correlation selection for the GP inputs.

@@ -1,0 +1,1 @@
+//! Gaussian-process regression: exact ARD-RBF GPs, hyperparameters, scalable solves.

@@ -1,0 +1,1 @@
+//! Model-predictive tracking control with GP compensation.

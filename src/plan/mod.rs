@@ -1,0 +1,1 @@
+//! Offline trajectory planning: curvature-optimal and time-optimal.

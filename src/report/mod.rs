@@ -1,0 +1,1 @@
+//! Figures (plotters), tables (Markdown, CSV) and SQL queries over lap tables.

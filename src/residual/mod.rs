@@ -1,0 +1,1 @@
+//! Residual targets for planning and MPC.

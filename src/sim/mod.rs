@@ -1,0 +1,1 @@
+//! The high-fidelity plant (two-track vehicle), baseline driver and recording.

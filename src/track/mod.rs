@@ -1,0 +1,1 @@
+//! Track geometry: centre-line spline, curvature, widths, Frenet projection.

@@ -1,0 +1,1 @@
+//! The paper's nominal single-track model, its parameters and linearisation.
