@@ -6,6 +6,7 @@ use std::process::ExitCode;
 
 /// What a subcommand reports back to `main`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[allow(dead_code)] // CheckFailed is used by the commands that run checks as they land
 pub enum Outcome {
     /// Ran and every check passed.
     Ok,
@@ -46,6 +47,7 @@ pub fn print_json(value: &serde_json::Value) -> anyhow::Result<()> {
 
 /// A progress bar on stderr (hidden when stderr is not a terminal or in `--json` mode is
 /// still fine: indicatif hides itself when stderr is not a TTY).
+#[allow(dead_code)] // used by the long-running commands as they land
 pub fn progress_bar(len: u64, message: &str) -> indicatif::ProgressBar {
     let pb = indicatif::ProgressBar::new(len);
     pb.set_style(
