@@ -95,7 +95,7 @@ pub struct Header {
     #[serde(default)]
     pub inputs: Vec<InputRef>,
     /// The settings used.
-    #[serde(default)]
+    #[serde(default, skip_serializing_if = "serde_json::Value::is_null")]
     pub config: serde_json::Value,
 }
 

@@ -28,6 +28,8 @@
 //!
 //! Units: SI throughout, angles in radians; names carry units (`lap_time_s`, `mass_kg`).
 #![warn(missing_docs)]
+// Numeric code indexes several arrays with one loop counter; iterator chains would hide that.
+#![allow(clippy::needless_range_loop)]
 
 pub mod artefact;
 pub mod diagnose;
