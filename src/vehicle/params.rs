@@ -474,13 +474,11 @@ impl VehicleParams {
         if let Some(a) = e.combined_slip
             && !(a.ellipse_exponent.is_finite() && a.ellipse_exponent >= 1.0)
         {
-            {
-                bad(
-                    "effects.combined_slip.ellipse_exponent",
-                    a.ellipse_exponent,
-                    "a number >= 1 (2 = ellipse)",
-                )?;
-            }
+            bad(
+                "effects.combined_slip.ellipse_exponent",
+                a.ellipse_exponent,
+                "a number >= 1 (2 = ellipse)",
+            )?;
         }
         if let Some(a) = e.steering_lag {
             nonneg("effects.steering_lag.tau_steer", a.tau_steer)?;
@@ -489,13 +487,11 @@ impl VehicleParams {
         if let Some(a) = e.steering_offset
             && !(a.steer_offset.is_finite() && a.steer_offset.abs() < 0.2)
         {
-            {
-                bad(
-                    "effects.steering_offset.steer_offset",
-                    a.steer_offset,
-                    "an offset in radians, |offset| < 0.2",
-                )?;
-            }
+            bad(
+                "effects.steering_offset.steer_offset",
+                a.steer_offset,
+                "an offset in radians, |offset| < 0.2",
+            )?;
         }
         if let Some(a) = e.power_limit {
             pos("effects.power_limit.p_max", a.p_max)?;
