@@ -23,11 +23,26 @@ const PASSES: usize = 3;
 /// Peer rows of the README (CPU ms per QP, median / p99, fixed mode) for N = 20, 30, 50.
 const PEERS: [(&str, [(f64, f64); 3]); 6] = [
     ("cvxpy + ECOS", [(4.17, 4.94), (5.89, 7.07), (11.4, 15.8)]),
-    ("cvxpy + Clarabel", [(2.95, 3.89), (3.76, 4.45), (5.38, 7.75)]),
-    ("OSQP eps 1e-3", [(0.147, 0.335), (0.209, 0.403), (0.339, 0.644)]),
-    ("OSQP eps 1e-5 + polish", [(1.10, 1.77), (1.68, 3.78), (2.53, 5.39)]),
-    ("Clarabel direct", [(0.772, 1.07), (1.13, 1.47), (1.88, 2.41)]),
-    ("acados + HPIPM full cond.", [(0.109, 0.277), (0.189, 0.462), (0.461, 1.21)]),
+    (
+        "cvxpy + Clarabel",
+        [(2.95, 3.89), (3.76, 4.45), (5.38, 7.75)],
+    ),
+    (
+        "OSQP eps 1e-3",
+        [(0.147, 0.335), (0.209, 0.403), (0.339, 0.644)],
+    ),
+    (
+        "OSQP eps 1e-5 + polish",
+        [(1.10, 1.77), (1.68, 3.78), (2.53, 5.39)],
+    ),
+    (
+        "Clarabel direct",
+        [(0.772, 1.07), (1.13, 1.47), (1.88, 2.41)],
+    ),
+    (
+        "acados + HPIPM full cond.",
+        [(0.109, 0.277), (0.189, 0.462), (0.461, 1.21)],
+    ),
 ];
 /// acados full condensing, relin mode medians (README).
 const ACADOS_RELIN_MED: [f64; 3] = [0.20, 0.33, 0.71];
@@ -57,16 +72,28 @@ fn percentile(sorted: &[f64], p: f64) -> f64 {
 /// Per step: the data changed in place for that step (`None`: fixed mode).
 type RelinRecords<'a> = Option<(&'a OsqpLayoutMap, &'a [Vec<f64>], usize)>;
 
+/// One 500-step sequence and its exact optima.
+struct Sequence<'a> {
+    x_init: &'a [[f64; 6]],
+    steer_prev: &'a [f64],
+    relin: RelinRecords<'a>,
+    ref_u0: &'a [[f64; 2]],
+    ref_cost: &'a [f64],
+}
+
 fn run_sequence(
     n: usize,
     mode: &'static str,
     base: &pitwall::mpc::qp::MpcQp,
-    x_init: &[[f64; 6]],
-    steer_prev: &[f64],
-    relin: RelinRecords<'_>,
-    ref_u0: &[[f64; 2]],
-    ref_cost: &[f64],
+    seq: Sequence<'_>,
 ) -> Row {
+    let Sequence {
+        x_init,
+        steer_prev,
+        relin,
+        ref_u0,
+        ref_cost,
+    } = seq;
     let mut qp = base.clone();
     let mut solver = QpSolver::new(n, QpSettings::default()).expect("default settings are valid");
     let steps = x_init.len();
@@ -88,6 +115,7 @@ fn run_sequence(
             qp.set_initial(&StateVector::from_column_slice(&x_init[i]), steer_prev[i]);
             let sol = solver.solve(&qp).expect("benchmark data are valid");
             times[i] = t0.elapsed().as_secs_f64() * 1e3;
+
             if pass == 0 {
                 es[i] = (sol.u[0][0] - ref_u0[i][0]).abs();
                 ea[i] = (sol.u[0][1] - ref_u0[i][1]).abs();
@@ -150,7 +178,11 @@ fn main() {
         std::process::exit(2);
     };
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    println!("MPC QP benchmark on {} (load average at start: {})", dir.display(), load.trim());
+    println!(
+        "MPC QP benchmark on {} (load average at start: {})",
+        dir.display(),
+        load.trim()
+    );
     println!(
         "time = wall clock per QP (in-place update + solve), best of {PASSES} passes by median; peers: CPU ms (README)"
     );
@@ -163,22 +195,21 @@ fn main() {
                 continue;
             }
         };
-        let reference = read_reference(&dir.join(format!("data/ref_N{n}.json"))).expect("reference file");
+        let reference =
+            read_reference(&dir.join(format!("data/ref_N{n}.json"))).expect("reference file");
         let qp = mpc_from_osqp(&inst.qp, n).expect("benchmark layout");
         // The conversion must reproduce the file's QP (values recovered and multiplied back).
         let diff = max_abs_difference(&SparseQp::from_mpc(&qp), &inst.qp).expect("same shapes");
         println!("N={n}: stage form reproduces the CSC data to {diff:.1e} (max abs difference)");
         assert!(diff < 1e-9, "conversion of the benchmark data is wrong");
-        rows.push(run_sequence(
-            n,
-            "fixed",
-            &qp,
-            &inst.x_init,
-            &inst.steer_prev,
-            None,
-            &reference.fixed_u0,
-            &reference.fixed_cost,
-        ));
+        let fixed = Sequence {
+            x_init: &inst.x_init,
+            steer_prev: &inst.steer_prev,
+            relin: None,
+            ref_u0: &reference.fixed_u0,
+            ref_cost: &reference.fixed_cost,
+        };
+        rows.push(run_sequence(n, "fixed", &qp, fixed));
         match relin_path(&dir, n).map(|p| read_relin(&p)) {
             None => println!(
                 "N={n} relin: skipped (no seq_relin_N{n}.json: run `python gen_qp.py target/bench_mpc` with numpy + scipy)"
@@ -202,23 +233,24 @@ fn main() {
                     expect.objective_constant +=
                         inst.w_dsteer * (inst.steer_prev[i].powi(2) - sp0 * sp0);
                     let d = max_abs_difference(&SparseQp::from_mpc(&q2), &expect).expect("shapes");
-                    assert!(d < 1e-9, "relin step {i}: update differs from the file by {d:e}");
+                    assert!(
+                        d < 1e-9,
+                        "relin step {i}: update differs from the file by {d:e}"
+                    );
                 }
                 let x_init: Vec<[f64; 6]> = seq
                     .records
                     .iter()
                     .map(|r| r[seq.nnz_a..seq.nnz_a + 6].try_into().expect("6 values"))
                     .collect();
-                rows.push(run_sequence(
-                    n,
-                    "relin",
-                    &qp,
-                    &x_init,
-                    &inst.steer_prev,
-                    Some((&map, &seq.records, seq.nnz_a)),
-                    &reference.relin_u0,
-                    &reference.relin_cost,
-                ));
+                let relin = Sequence {
+                    x_init: &x_init,
+                    steer_prev: &inst.steer_prev,
+                    relin: Some((&map, &seq.records, seq.nnz_a)),
+                    ref_u0: &reference.relin_u0,
+                    ref_cost: &reference.relin_cost,
+                };
+                rows.push(run_sequence(n, "relin", &qp, relin));
             }
         }
     }
@@ -228,7 +260,11 @@ fn main() {
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
-        let passes: Vec<String> = r.passes.iter().map(|(m, p)| format!("{m:.3}/{p:.3}")).collect();
+        let passes: Vec<String> = r
+            .passes
+            .iter()
+            .map(|(m, p)| format!("{m:.3}/{p:.3}"))
+            .collect();
         println!(
             "| {} | {} | {:.3} | {:.3} | {:.3} | {} | {:.1e} | {:.1e} ({:.1e}) | {:.1e} | {}/{} | {} | {}/500 |",
             r.n,
@@ -248,7 +284,9 @@ fn main() {
         );
     }
     println!();
-    println!("Speed-up vs peers (peer time / ours; fixed rows vs the README's fixed-mode figures, relin vs acados relin medians):");
+    println!(
+        "Speed-up vs peers (peer time / ours; fixed rows vs the README's fixed-mode figures, relin vs acados relin medians):"
+    );
     println!("| N | mode | peer | median ratio | p99 ratio |");
     println!("|---|---|---|---|---|");
     for r in &rows {
@@ -260,7 +298,13 @@ fn main() {
         if r.mode == "fixed" {
             for (name, figs) in PEERS {
                 let (pm, pp) = figs[j];
-                println!("| {} | fixed | {} | {:.2} | {:.2} |", r.n, name, pm / r.med_ms, pp / r.p99_ms);
+                println!(
+                    "| {} | fixed | {} | {:.2} | {:.2} |",
+                    r.n,
+                    name,
+                    pm / r.med_ms,
+                    pp / r.p99_ms
+                );
             }
         } else {
             println!(

@@ -127,7 +127,9 @@ fn csc(m: CscJson, path: &Path, what: &str) -> Result<CscMatrix<f64>, BenchDataE
             reason: format!("`{what}` is not a consistent CSC matrix: regenerate the file"),
         });
     }
-    Ok(CscMatrix::new(m.nrows, m.ncols, m.colptr, m.rowind, m.values))
+    Ok(CscMatrix::new(
+        m.nrows, m.ncols, m.colptr, m.rowind, m.values,
+    ))
 }
 
 /// Reads `qp_N{N}.json`.
@@ -135,14 +137,28 @@ pub fn read_instance(path: &Path) -> Result<BenchInstance, BenchDataError> {
     let j: InstanceJson = json(path)?;
     let p_upper = csc(j.p_upper, path, "P_upper")?;
     let a = csc(j.a, path, "A")?;
-    let bad = |reason: &str| BenchDataError { path: path.to_owned(), reason: reason.to_owned() };
+    let bad = |reason: &str| BenchDataError {
+        path: path.to_owned(),
+        reason: reason.to_owned(),
+    };
     if j.q.len() != a.n || j.l.len() != a.m || j.u.len() != a.m || p_upper.n != a.n {
-        return Err(bad("`q`, `l`, `u` and the matrices disagree in size: regenerate the file"));
+        return Err(bad(
+            "`q`, `l`, `u` and the matrices disagree in size: regenerate the file",
+        ));
     }
     if j.sequence.x_init.len() != j.sequence.steer_prev.len() {
-        return Err(bad("`sequence.x_init` and `sequence.steer_prev` differ in length"));
+        return Err(bad(
+            "`sequence.x_init` and `sequence.steer_prev` differ in length",
+        ));
     }
-    let qp = SparseQp { p_upper, q: j.q, a, l: j.l, u: j.u, objective_constant: j.objective_constant };
+    let qp = SparseQp {
+        p_upper,
+        q: j.q,
+        a,
+        l: j.l,
+        u: j.u,
+        objective_constant: j.objective_constant,
+    };
     Ok(BenchInstance {
         horizon: j.n,
         qp,
@@ -184,7 +200,11 @@ pub fn read_relin(header_path: &Path) -> Result<RelinSequence, BenchDataError> {
         .map(|b| f64::from_le_bytes(b.try_into().expect("8-byte chunk")))
         .collect();
     let records = values.chunks_exact(per).map(|c| c.to_vec()).collect();
-    Ok(RelinSequence { nnz_a: h.nnz_a, n_rows_eq: h.n_rows_eq, records })
+    Ok(RelinSequence {
+        nnz_a: h.nnz_a,
+        n_rows_eq: h.n_rows_eq,
+        records,
+    })
 }
 
 #[derive(Deserialize)]

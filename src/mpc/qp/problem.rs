@@ -43,7 +43,12 @@ impl Default for CostWeights {
     /// `w_ddelta = 1e4`, no input weights.
     fn default() -> Self {
         let w_x = [1.0, 1.0, 10.0, 100.0, 10.0, 0.1];
-        Self { w_x, w_x_terminal: w_x, w_ddelta: 1.0e4, w_u: [0.0; NU] }
+        Self {
+            w_x,
+            w_x_terminal: w_x,
+            w_ddelta: 1.0e4,
+            w_u: [0.0; NU],
+        }
     }
 }
 
@@ -60,7 +65,10 @@ pub struct SoftPenalty {
 
 impl Default for SoftPenalty {
     fn default() -> Self {
-        Self { l1: 1.0e4, l2: 1.0e4 }
+        Self {
+            l1: 1.0e4,
+            l2: 1.0e4,
+        }
     }
 }
 
@@ -148,13 +156,20 @@ impl MpcQp {
     /// Mutable views of `A_k, B_k, D_k` (`0 <= k < N`), to write them in place.
     #[track_caller]
     pub fn dynamics_mut(&mut self, k: usize) -> StageDynamicsMut<'_> {
-        StageDynamicsMut { a: &mut self.a[k], b: &mut self.b[k], d: &mut self.d[k] }
+        StageDynamicsMut {
+            a: &mut self.a[k],
+            b: &mut self.b[k],
+            d: &mut self.d[k],
+        }
     }
 
     /// Sets the state reference of stage `k` (`1 <= k <= N`).
     #[track_caller]
     pub fn set_state_reference(&mut self, k: usize, x_ref: &StateVector) {
-        assert!(k >= 1 && k <= self.horizon, "state reference stage {k} outside 1..=N");
+        assert!(
+            k >= 1 && k <= self.horizon,
+            "state reference stage {k} outside 1..=N"
+        );
         self.x_ref[k] = *x_ref;
     }
 
@@ -169,7 +184,10 @@ impl MpcQp {
     /// values switch a side off.
     #[track_caller]
     pub fn set_ey_bounds(&mut self, k: usize, ey_min_m: f64, ey_max_m: f64) {
-        assert!(k >= 1 && k <= self.horizon, "track bound stage {k} outside 1..=N");
+        assert!(
+            k >= 1 && k <= self.horizon,
+            "track bound stage {k} outside 1..=N"
+        );
         self.ey_min_m[k] = ey_min_m;
         self.ey_max_m[k] = ey_max_m;
     }
@@ -249,7 +267,11 @@ impl MpcQp {
 
     /// State weights of stage `k` (`1 <= k <= N`).
     pub(crate) fn w_x(&self, k: usize) -> &[f64; NX] {
-        if k == self.horizon { &self.weights.w_x_terminal } else { &self.weights.w_x }
+        if k == self.horizon {
+            &self.weights.w_x_terminal
+        } else {
+            &self.weights.w_x
+        }
     }
 
     /// The true cost `J` of a trajectory (states `x_0..x_N`, inputs `u_0..u_{N-1}`, track slacks
@@ -257,25 +279,33 @@ impl MpcQp {
     #[track_caller]
     pub fn cost(&self, x: &[StateVector], u: &[InputVector], slack_m: &[(f64, f64)]) -> f64 {
         let n = self.horizon;
-        assert!(x.len() == n + 1 && u.len() == n && slack_m.len() == n + 1, "trajectory length");
+        assert!(
+            x.len() == n + 1 && u.len() == n && slack_m.len() == n + 1,
+            "trajectory length"
+        );
         let wt = &self.weights;
         let mut j = 0.0;
-        for k in 1..=n {
-            let w = self.w_x(k);
-            for i in 0..NX {
-                let e = x[k][i] - self.x_ref[k][i];
-                j += w[i] * e * e;
-            }
+        for (k, (xk, xr)) in x.iter().zip(&self.x_ref).enumerate().skip(1) {
+            let e = xk - xr;
+            j += self
+                .w_x(k)
+                .iter()
+                .zip(e.iter())
+                .map(|(w, e)| w * e * e)
+                .sum::<f64>();
         }
         let mut prev = self.steer_prev_rad;
-        for k in 0..n {
-            let dd = u[k][IDX_STEER] - prev;
+        for (uk, ur) in u.iter().zip(&self.u_ref) {
+            let dd = uk[IDX_STEER] - prev;
             j += wt.w_ddelta * dd * dd;
-            prev = u[k][IDX_STEER];
-            for i in 0..NU {
-                let e = u[k][i] - self.u_ref[k][i];
-                j += wt.w_u[i] * e * e;
-            }
+            prev = uk[IDX_STEER];
+            let e = uk - ur;
+            j += wt
+                .w_u
+                .iter()
+                .zip(e.iter())
+                .map(|(w, e)| w * e * e)
+                .sum::<f64>();
         }
         if let Some(p) = self.ey_soft {
             for &(lo, hi) in &slack_m[1..] {
@@ -288,11 +318,16 @@ impl MpcQp {
     /// Checks that every datum is finite and every bound pair ordered; names the stage and field.
     pub fn validate(&self) -> Result<(), QpError> {
         let n = self.horizon;
-        let finite = |field: &'static str, stage: usize, values: &[f64]| {
-            match values.iter().find(|v| !v.is_finite()) {
-                Some(&value) => Err(QpError::NonFinite { field, stage, value }),
-                None => Ok(()),
-            }
+        let finite = |field: &'static str, stage: usize, values: &[f64]| match values
+            .iter()
+            .find(|v| !v.is_finite())
+        {
+            Some(&value) => Err(QpError::NonFinite {
+                field,
+                stage,
+                value,
+            }),
+            None => Ok(()),
         };
         finite("x_init", 0, self.x_init.as_slice())?;
         finite("steer_prev_rad", 0, &[self.steer_prev_rad])?;
@@ -305,15 +340,23 @@ impl MpcQp {
             let names = ["steer", "accel"];
             for (i, name) in names.iter().enumerate() {
                 let (lo, hi) = (self.u_min[k][i], self.u_max[k][i]);
-                // `!(lo <= hi)` also catches NaN; a bound equal to +-inf on the wrong side
-                // (lower = +inf) leaves no feasible input.
-                if !(lo <= hi) || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
-                    return Err(QpError::BoundsCrossed { field: name, stage: k, lower: lo, upper: hi });
+                if !ordered(lo, hi) {
+                    return Err(QpError::BoundsCrossed {
+                        field: name,
+                        stage: k,
+                        lower: lo,
+                        upper: hi,
+                    });
                 }
             }
             let (lo, hi) = (self.ey_min_m[k + 1], self.ey_max_m[k + 1]);
-            if !(lo <= hi) || lo == f64::INFINITY || hi == f64::NEG_INFINITY {
-                return Err(QpError::BoundsCrossed { field: "ey", stage: k + 1, lower: lo, upper: hi });
+            if !ordered(lo, hi) {
+                return Err(QpError::BoundsCrossed {
+                    field: "ey",
+                    stage: k + 1,
+                    lower: lo,
+                    upper: hi,
+                });
             }
         }
         let w = &self.weights;
@@ -321,7 +364,11 @@ impl MpcQp {
             if v.is_finite() && v >= 0.0 {
                 Ok(())
             } else {
-                Err(QpError::InvalidParameter { field, value: v, fix: "pass a finite value >= 0" })
+                Err(QpError::InvalidParameter {
+                    field,
+                    value: v,
+                    fix: "pass a finite value >= 0",
+                })
             }
         };
         for i in 0..NX {
@@ -332,7 +379,7 @@ impl MpcQp {
         for i in 0..NU {
             nonneg("weights.w_u", w.w_u[i])?;
         }
-        if !(self.steer_step_max_rad > 0.0) {
+        if self.steer_step_max_rad.is_nan() || self.steer_step_max_rad <= 0.0 {
             return Err(QpError::InvalidParameter {
                 field: "steer_step_max_rad",
                 value: self.steer_step_max_rad,
@@ -345,4 +392,10 @@ impl MpcQp {
         }
         Ok(())
     }
+}
+
+/// `lo <= hi`, neither NaN, and neither infinite on the wrong side (a lower bound of `+inf`
+/// leaves nothing feasible).
+fn ordered(lo: f64, hi: f64) -> bool {
+    lo <= hi && lo != f64::INFINITY && hi != f64::NEG_INFINITY
 }

@@ -118,13 +118,13 @@ impl Riccati {
             let sbar = g.transpose() * at; // Bt'P At (2x7)
             // 2x2 Cholesky of Rbar.
             let a00 = rbar[(0, 0)];
-            if !(a00 > 0.0) {
+            if a00.is_nan() || a00 <= 0.0 {
                 return Err(NotPositiveDefinite { stage: k });
             }
             let l11 = a00.sqrt();
             let l21 = 0.5 * (rbar[(1, 0)] + rbar[(0, 1)]) / l11;
             let s22 = rbar[(1, 1)] - l21 * l21;
-            if !(s22 > 0.0) {
+            if s22.is_nan() || s22 <= 0.0 {
                 return Err(NotPositiveDefinite { stage: k });
             }
             let l22 = s22.sqrt();

@@ -52,7 +52,11 @@ impl QpSettings {
             if v > 0.0 && !v.is_nan() {
                 Ok(())
             } else {
-                Err(QpError::InvalidSetting { field, value: v, fix: "pass a positive number" })
+                Err(QpError::InvalidSetting {
+                    field,
+                    value: v,
+                    fix: "pass a positive number",
+                })
             }
         };
         if self.max_iter == 0 {
@@ -62,7 +66,7 @@ impl QpSettings {
                 fix: "pass at least 1 iteration",
             });
         }
-        if !(self.time_limit_s >= 0.0) {
+        if self.time_limit_s.is_nan() || self.time_limit_s < 0.0 {
             return Err(QpError::InvalidSetting {
                 field: "time_limit_s",
                 value: self.time_limit_s,

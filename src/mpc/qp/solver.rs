@@ -43,6 +43,13 @@ const V_DSTEER: usize = 0;
 /// i.e. below 1e-6 m for every `J* < 1e3` (racing-MPC costs are O(1..100)).
 const EPS_PHASE1: f64 = 1e-9;
 
+/// Maximum augmented-Lagrangian updates of the polish (each one Riccati vector pass; it
+/// stops earlier once the equalities hold to 1e-14).
+const POLISH_STEPS: usize = 10;
+
+/// Active sets tried by the polish before it gives up (keeping the interior-point point).
+const POLISH_ATTEMPTS: usize = 3;
+
 /// Which variable a bound acts on.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Var {
@@ -91,6 +98,20 @@ struct Side {
     // Mehrotra second-order terms dt_aff * dlam_aff.
     corr1: f64,
     corr2: f64,
+    // Polish: role in the active set and multiplier estimate.
+    act: Act,
+    y: f64,
+}
+
+/// Role of a side in the polish.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Act {
+    /// Inactive: dropped.
+    Off,
+    /// Active: an equality `z = b` (soft sides: with zero slack).
+    Eq,
+    /// Soft side with positive slack: `sigma = b - z` penalised, no constraint.
+    SoftFree,
 }
 
 impl Side {
@@ -125,6 +146,8 @@ impl Side {
             dlam2: 0.0,
             corr1: 0.0,
             corr2: 0.0,
+            act: Act::Off,
+            y: 0.0,
         }
     }
 }
@@ -191,6 +214,11 @@ pub struct QpSolver {
     dv: Vec<V2>,
     dnu: Vec<V7>,
     sides: Vec<Side>,
+    // Backup of the interior-point iterate while polishing.
+    xi_bak: Vec<V7>,
+    v_bak: Vec<V2>,
+    nu_bak: Vec<V7>,
+    sides_bak: Vec<Side>,
     riccati: Riccati,
     gscale: f64,
     solution: QpSolution,
@@ -239,6 +267,10 @@ impl QpSolver {
             dxi: vec![V7::zeros(); n + 1],
             dv: vec![V2::zeros(); n],
             dnu: vec![V7::zeros(); n + 1],
+            xi_bak: vec![V7::zeros(); n + 1],
+            v_bak: vec![V2::zeros(); n],
+            nu_bak: vec![V7::zeros(); n + 1],
+            sides_bak: sides.clone(),
             sides,
             riccati: Riccati::new(n),
             gscale: 1.0,
@@ -272,7 +304,11 @@ impl QpSolver {
     /// If `qp`'s horizon differs from the solver's (a bug in the caller).
     #[track_caller]
     pub fn solve(&mut self, qp: &MpcQp) -> Result<&QpSolution, QpError> {
-        assert_eq!(qp.horizon(), self.horizon, "QP horizon differs from the solver's");
+        assert_eq!(
+            qp.horizon(),
+            self.horizon,
+            "QP horizon differs from the solver's"
+        );
         qp.validate()?;
         let start = Instant::now();
         self.load(qp, Mode::Normal);
@@ -283,7 +319,7 @@ impl QpSolver {
             RunEnd::Time => QpStatus::TimeLimit,
             RunEnd::Numerical => QpStatus::NumericalError,
         };
-        let polished = status == QpStatus::Solved && self.settings.polish && self.polish(qp);
+        let polished = status == QpStatus::Solved && self.settings.polish && self.polish();
         let residuals = self.residuals();
         self.write_solution(qp);
         if matches!(status, QpStatus::MaxIterations | QpStatus::NumericalError)
@@ -293,7 +329,8 @@ impl QpSolver {
             // The trajectory reported stays the failed run's last iterate (written above).
             self.load(qp, Mode::PhaseOne);
             let (end1, _) = self.run(start, false);
-            if end1 == RunEnd::Converged && self.phase_one_violation() > self.settings.slack_active_tol_m
+            if end1 == RunEnd::Converged
+                && self.phase_one_violation() > self.settings.slack_active_tol_m
             {
                 status = QpStatus::Infeasible;
             }
@@ -309,14 +346,20 @@ impl QpSolver {
 
     fn has_hard_state_bound(&self, qp: &MpcQp) -> bool {
         let ey_hard = qp.ey_softening().is_none();
-        self.sides.iter().any(|s| s.on && matches!(s.var, Var::Xi(i) if i == XI_DELTA || ey_hard))
+        self.sides
+            .iter()
+            .any(|s| s.on && matches!(s.var, Var::Xi(i) if i == XI_DELTA || ey_hard))
     }
 
     /// Copies the problem into the augmented stage form.
     fn load(&mut self, qp: &MpcQp, mode: Mode) {
         let n = self.horizon;
         let w = qp.weights();
-        let scale = if mode == Mode::PhaseOne { EPS_PHASE1 } else { 1.0 };
+        let scale = if mode == Mode::PhaseOne {
+            EPS_PHASE1
+        } else {
+            1.0
+        };
         let mut gscale: f64 = 0.0;
         for k in 0..n {
             let (a, b, d) = (qp.a(k), qp.b(k), qp.d(k));
@@ -519,7 +562,10 @@ impl QpSolver {
             if !(stat.is_finite() && feas.is_finite() && mu.is_finite()) {
                 return (RunEnd::Numerical, it);
             }
-            if stat <= st.tol_stat_rel * self.gscale && feas <= st.tol_feas_abs && mu <= st.tol_gap_abs {
+            if stat <= st.tol_stat_rel * self.gscale
+                && feas <= st.tol_feas_abs
+                && mu <= st.tol_gap_abs
+            {
                 return (RunEnd::Converged, it);
             }
             if check_time && start.elapsed().as_secs_f64() >= st.time_limit_s && it > 0 {
@@ -535,7 +581,11 @@ impl QpSolver {
             self.recover();
             let alpha_aff = self.max_step();
             let mu_aff = self.mu_after(alpha_aff);
-            let sigma = if mu > 0.0 { (mu_aff / mu).clamp(0.0, 1.0).powi(3) } else { 0.0 };
+            let sigma = if mu > 0.0 {
+                (mu_aff / mu).clamp(0.0, 1.0).powi(3)
+            } else {
+                0.0
+            };
             for s in self.sides.iter_mut().filter(|s| s.on) {
                 s.corr1 = s.dt * s.dlam;
                 s.corr2 = if s.soft { s.dt2 * s.dlam2 } else { 0.0 };
@@ -559,7 +609,8 @@ impl QpSolver {
             }
         }
         let (stat, feas, mu) = self.residuals();
-        if stat <= st.tol_stat_rel * self.gscale && feas <= st.tol_feas_abs && mu <= st.tol_gap_abs {
+        if stat <= st.tol_stat_rel * self.gscale && feas <= st.tol_feas_abs && mu <= st.tol_gap_abs
+        {
             return (RunEnd::Converged, st.max_iter);
         }
         (RunEnd::MaxIter, st.max_iter)
@@ -591,7 +642,12 @@ impl QpSolver {
     }
 
     fn factor(&mut self) -> Result<(), super::riccati::NotPositiveDefinite> {
-        let d = LqData { at: &self.at, bt: &self.bt, qh: &self.qh, rh: &self.rh };
+        let d = LqData {
+            at: &self.at,
+            bt: &self.bt,
+            qh: &self.qh,
+            rh: &self.rh,
+        };
         self.riccati.factor(&d)
     }
 
@@ -630,9 +686,22 @@ impl QpSolver {
     }
 
     fn lq_solve(&mut self) {
-        let d = LqData { at: &self.at, bt: &self.bt, qh: &self.qh, rh: &self.rh };
-        let rhs = LqRhs { g_xi: &self.g_xi, g_v: &self.g_v, c: &self.c };
-        let mut out = LqStep { dxi: &mut self.dxi, dv: &mut self.dv, dnu: &mut self.dnu };
+        let d = LqData {
+            at: &self.at,
+            bt: &self.bt,
+            qh: &self.qh,
+            rh: &self.rh,
+        };
+        let rhs = LqRhs {
+            g_xi: &self.g_xi,
+            g_v: &self.g_v,
+            c: &self.c,
+        };
+        let mut out = LqStep {
+            dxi: &mut self.dxi,
+            dv: &mut self.dv,
+            dnu: &mut self.dnu,
+        };
         self.riccati.solve(&d, &rhs, &mut out);
     }
 
@@ -710,12 +779,221 @@ impl QpSolver {
 
     /// Total slack of the phase-I solution, metres / radians.
     fn phase_one_violation(&self) -> f64 {
-        self.sides.iter().filter(|s| s.on && s.soft).map(|s| s.sig.max(0.0)).sum()
+        self.sides
+            .iter()
+            .filter(|s| s.on && s.soft)
+            .map(|s| s.sig.max(0.0))
+            .sum()
     }
 
-    /// Active-set polish; returns true when accepted (the iterate is then replaced).
-    fn polish(&mut self, _qp: &MpcQp) -> bool {
-        false
+    /// Active-set polish: fixes the sides with `lambda > t` as equalities (soft sides with
+    /// `sigma > lambda_2` as a free penalised slack), solves the resulting equality-constrained
+    /// QP by an augmented Lagrangian whose inner problems are one Riccati solve each (the
+    /// factorisation is shared), and accepts the result only if it is primal and dual feasible
+    /// and stationary to the solver's tolerances. A rejected active set is corrected (violated
+    /// sides added, wrong-sign ones dropped) and tried again, at most `POLISH_ATTEMPTS` times.
+    /// Returns true when accepted; otherwise the interior-point iterate is restored.
+    fn polish(&mut self) -> bool {
+        let n = self.horizon;
+        self.xi_bak.copy_from_slice(&self.xi);
+        self.v_bak.copy_from_slice(&self.v);
+        self.nu_bak.copy_from_slice(&self.nu);
+        self.sides_bak.copy_from_slice(&self.sides);
+        let mut hmax: f64 = 1.0;
+        for k in 0..n {
+            hmax = hmax.max(self.rd[k].amax()).max(self.qd[k + 1].amax());
+        }
+        // Penalty 1e2 x the largest curvature: each multiplier update shrinks the constraint
+        // error by about 1e-2, so POLISH_STEPS updates reach round-off; a larger penalty
+        // converges in fewer updates but its round-off (eps * rho) spoils the multipliers.
+        let rho = 1e2 * hmax;
+        for s in self.sides.iter_mut().filter(|s| s.on) {
+            s.act = if s.lam > s.t {
+                if s.soft && s.sig > s.lam2 {
+                    Act::SoftFree
+                } else {
+                    Act::Eq
+                }
+            } else {
+                Act::Off
+            };
+            s.y = s.lam;
+        }
+        let mut accepted = false;
+        for _ in 0..POLISH_ATTEMPTS {
+            if self.polish_solve(rho) && self.polish_verify() {
+                accepted = true;
+                break;
+            }
+            if !self.polish_adjust() {
+                break;
+            }
+        }
+        if !accepted {
+            self.xi.copy_from_slice(&self.xi_bak);
+            self.v.copy_from_slice(&self.v_bak);
+            self.nu.copy_from_slice(&self.nu_bak);
+            self.sides.copy_from_slice(&self.sides_bak);
+        }
+        accepted
+    }
+
+    /// Solves the equality-constrained QP of the current active set (from the current point).
+    /// False if the factorisation fails.
+    fn polish_solve(&mut self, rho: f64) -> bool {
+        let n = self.horizon;
+        for k in 0..n {
+            self.rh[k] = self.rd[k];
+            self.qh[k + 1] = self.qd[k + 1];
+        }
+        for s in self.sides.iter().filter(|s| s.on) {
+            let h = match s.act {
+                Act::Eq => rho,
+                Act::SoftFree => 2.0 * s.rho2,
+                Act::Off => 0.0,
+            };
+            match s.var {
+                Var::Xi(j) => self.qh[s.stage][j] += h,
+                Var::V(j) => self.rh[s.stage][j] += h,
+            }
+        }
+        if self.factor().is_err() {
+            return false;
+        }
+        for _ in 0..POLISH_STEPS {
+            self.polish_gradient(rho);
+            self.lq_solve();
+            for k in 0..n {
+                self.v[k] += self.dv[k];
+                self.xi[k + 1] += self.dxi[k + 1];
+                self.nu[k + 1] += self.dnu[k + 1];
+            }
+            let mut cmax: f64 = 0.0;
+            for i in 0..self.sides.len() {
+                let s = self.sides[i];
+                if s.on && s.act == Act::Eq {
+                    let c = s.sign * (self.value(s.stage, s.var) - s.bound);
+                    self.sides[i].y -= rho * c;
+                    cmax = cmax.max(c.abs());
+                }
+            }
+            if cmax <= 1e-14 {
+                break;
+            }
+        }
+        true
+    }
+
+    /// Corrects the active set after a rejected polish: violated inactive sides become
+    /// equalities, equalities with a wrong-sign multiplier are dropped (soft: freed), free soft
+    /// slacks that turned negative become equalities. Returns whether anything changed.
+    fn polish_adjust(&mut self) -> bool {
+        let tol_dual = self.settings.tol_stat_rel * self.gscale;
+        let tol_feas = self.settings.tol_feas_abs;
+        let mut changed = false;
+        for i in 0..self.sides.len() {
+            let s = self.sides[i];
+            if !s.on {
+                continue;
+            }
+            let w = s.sign * (self.value(s.stage, s.var) - s.bound);
+            let (act, y) = match s.act {
+                Act::Off if w < -tol_feas => (Act::Eq, 0.0),
+                Act::Eq if s.y < -tol_dual => (Act::Off, 0.0),
+                Act::Eq if s.soft && s.y > s.rho1 + tol_dual => (Act::SoftFree, s.y),
+                Act::SoftFree if -w < -tol_feas => (Act::Eq, s.rho1),
+                other => (other, s.y),
+            };
+            changed |= act != s.act;
+            self.sides[i].act = act;
+            self.sides[i].y = y;
+        }
+        changed
+    }
+
+    /// Gradient of the polish's augmented Lagrangian at the current point, dynamics multipliers
+    /// included, and the dynamics residual (the right-hand side of one Riccati solve).
+    fn polish_gradient(&mut self, rho: f64) {
+        let n = self.horizon;
+        for k in 0..n {
+            self.g_v[k] = self.rd[k].component_mul(&self.v[k]) + self.rl[k]
+                - self.bt[k].transpose() * self.nu[k + 1];
+            self.c[k] =
+                -(self.xi[k + 1] - self.at[k] * self.xi[k] - self.bt[k] * self.v[k] - self.ct[k]);
+        }
+        for k in 1..=n {
+            let mut g = self.qd[k].component_mul(&self.xi[k]) + self.ql[k] + self.nu[k];
+            if k < n {
+                g -= self.at[k].transpose() * self.nu[k + 1];
+            }
+            self.g_xi[k] = g;
+        }
+        for i in 0..self.sides.len() {
+            let s = self.sides[i];
+            if !s.on {
+                continue;
+            }
+            let e = self.value(s.stage, s.var) - s.bound;
+            let g = match s.act {
+                Act::Eq => -s.sign * s.y + rho * e,
+                // sigma = -sign * e, cost rho1 sigma + rho2 sigma^2.
+                Act::SoftFree => -s.sign * s.rho1 + 2.0 * s.rho2 * e,
+                Act::Off => 0.0,
+            };
+            match s.var {
+                Var::Xi(j) => self.g_xi[s.stage][j] += g,
+                Var::V(j) => self.g_v[s.stage][j] += g,
+            }
+        }
+    }
+
+    /// Writes the polished point's slacks and multipliers into the sides and checks the KKT
+    /// conditions (signs, feasibility, stationarity) to the solver's tolerances.
+    fn polish_verify(&mut self) -> bool {
+        let tol_dual = self.settings.tol_stat_rel * self.gscale;
+        let tol_feas = self.settings.tol_feas_abs;
+        for i in 0..self.sides.len() {
+            let s = self.sides[i];
+            if !s.on {
+                continue;
+            }
+            let w = s.sign * (self.value(s.stage, s.var) - s.bound);
+            let side = &mut self.sides[i];
+            match s.act {
+                Act::Off => {
+                    side.t = w;
+                    side.lam = 0.0;
+                    side.sig = 0.0;
+                    side.t2 = 0.0;
+                    side.lam2 = s.rho1;
+                }
+                Act::Eq => {
+                    side.t = w;
+                    side.lam = s.y;
+                    side.sig = 0.0;
+                    side.t2 = 0.0;
+                    side.lam2 = s.rho1 - s.y;
+                }
+                Act::SoftFree => {
+                    side.sig = -w;
+                    side.t = 0.0;
+                    side.lam = s.rho1 + 2.0 * s.rho2 * side.sig;
+                    side.t2 = side.sig;
+                    side.lam2 = 0.0;
+                }
+            }
+            let sd = *side;
+            let bad = sd.t < -tol_feas
+                || sd.lam < -tol_dual
+                || (s.soft && (sd.t2 < -tol_feas || sd.lam2 < -tol_dual));
+            if bad {
+                return false;
+            }
+            // An equality's residual is its constraint error; clamp the slack for the residuals.
+            self.sides[i].t = sd.t.max(0.0);
+        }
+        let (stat, feas, _) = self.residuals();
+        stat <= tol_dual && feas <= tol_feas
     }
 
     /// Writes the iterate into the solution in the problem's layout.

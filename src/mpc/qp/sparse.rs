@@ -11,14 +11,14 @@
 
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
-    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, SupportedConeT,
-    ZeroConeT,
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
+    SupportedConeT, ZeroConeT,
 };
 
+use super::QpError;
 use super::problem::{
     CostWeights, IDX_ACCEL, IDX_EY, IDX_STEER, InputVector, MpcQp, NU, NX, StateVector,
 };
-use super::QpError;
 
 /// A QP in OSQP form. `p_upper` holds the upper triangle of `P`.
 #[derive(Debug, Clone)]
@@ -39,7 +39,7 @@ pub struct SparseQp {
 
 /// Column-compressed matrix from triplets (duplicates summed, explicit zeros kept).
 fn csc_from_triplets(m: usize, n: usize, mut t: Vec<(usize, usize, f64)>) -> CscMatrix<f64> {
-    t.sort_by(|a, b| (a.1, a.0).cmp(&(b.1, b.0)));
+    t.sort_by_key(|e| (e.1, e.0));
     let mut colptr = vec![0usize; n + 1];
     let mut rowval = Vec::with_capacity(t.len());
     let mut nzval: Vec<f64> = Vec::with_capacity(t.len());
@@ -194,7 +194,14 @@ impl SparseQp {
             }
         }
         let a = csc_from_triplets(row, n, at);
-        Self { p_upper, q, a, l, u, objective_constant: c0 }
+        Self {
+            p_upper,
+            q,
+            a,
+            l,
+            u,
+            objective_constant: c0,
+        }
     }
 
     /// Number of variables.
@@ -251,24 +258,24 @@ pub fn solve_with_clarabel(qp: &MpcQp, tol: f64) -> Result<ReferenceSolution, Qp
     let mut t = Vec::new();
     let mut b = Vec::new();
     let mut r = 0;
-    for i in 0..m {
-        if sq.l[i] == sq.u[i] {
-            t.extend(rows[i].iter().map(|&(j, v)| (r, j, v)));
-            b.push(sq.u[i]);
+    for (row, (&lo, &hi)) in rows.iter().zip(sq.l.iter().zip(&sq.u)) {
+        if lo == hi {
+            t.extend(row.iter().map(|&(j, v)| (r, j, v)));
+            b.push(hi);
             r += 1;
         }
     }
     let n_eq = r;
-    for i in 0..m {
-        if sq.l[i] != sq.u[i] {
-            if sq.u[i].is_finite() {
-                t.extend(rows[i].iter().map(|&(j, v)| (r, j, v)));
-                b.push(sq.u[i]);
+    for (row, (&lo, &hi)) in rows.iter().zip(sq.l.iter().zip(&sq.u)) {
+        if lo != hi {
+            if hi.is_finite() {
+                t.extend(row.iter().map(|&(j, v)| (r, j, v)));
+                b.push(hi);
                 r += 1;
             }
-            if sq.l[i].is_finite() {
-                t.extend(rows[i].iter().map(|&(j, v)| (r, j, -v)));
-                b.push(-sq.l[i]);
+            if lo.is_finite() {
+                t.extend(row.iter().map(|&(j, v)| (r, j, -v)));
+                b.push(-lo);
                 r += 1;
             }
         }
@@ -289,21 +296,27 @@ pub fn solve_with_clarabel(qp: &MpcQp, tol: f64) -> Result<ReferenceSolution, Qp
     let z = solver.solution.x.clone();
     let n_h = qp.horizon();
     let nxv = NX * (n_h + 1);
-    let x = (0..=n_h).map(|k| StateVector::from_column_slice(&z[NX * k..NX * (k + 1)])).collect();
+    let x = (0..=n_h)
+        .map(|k| StateVector::from_column_slice(&z[NX * k..NX * (k + 1)]))
+        .collect();
     let u = (0..n_h)
-        .map(|k| {
-            InputVector::new(z[nxv + NU * k + IDX_STEER], z[nxv + NU * k + IDX_ACCEL])
-        })
+        .map(|k| InputVector::new(z[nxv + NU * k + IDX_STEER], z[nxv + NU * k + IDX_ACCEL]))
         .collect();
     let cost = sq.objective(&z);
-    Ok(ReferenceSolution { status: solver.solution.status, z, x, u, cost })
+    Ok(ReferenceSolution {
+        status: solver.solution.status,
+        z,
+        x,
+        u,
+        cost,
+    })
 }
 
 /// Dense copy of a CSC matrix (row-major `m x n`), for comparisons on small problems.
 pub fn to_dense(a: &CscMatrix<f64>) -> Vec<Vec<f64>> {
     let mut d = vec![vec![0.0; a.n]; a.m];
-    for j in 0..a.n {
-        for idx in a.colptr[j]..a.colptr[j + 1] {
+    for (j, w) in a.colptr.windows(2).enumerate() {
+        for idx in w[0]..w[1] {
             d[a.rowval[idx]][j] += a.nzval[idx];
         }
     }
@@ -360,7 +373,9 @@ impl OsqpLayoutMap {
             fix,
         };
         if a.n != nxv + NU * n_h || a.m < nxv {
-            return Err(bad("expected n = 6(N+1) + 2N columns and at least 6(N+1) rows"));
+            return Err(bad(
+                "expected n = 6(N+1) + 2N columns and at least 6(N+1) rows",
+            ));
         }
         let mut targets = Vec::with_capacity(a.nnz());
         for col in 0..a.n {
@@ -376,7 +391,9 @@ impl OsqpLayoutMap {
                     } else if (nxv + NU * k..nxv + NU * (k + 1)).contains(&col) {
                         Some((k, NX + col - nxv - NU * k, i))
                     } else {
-                        return Err(bad("a dynamics row has an entry outside its stage's blocks"));
+                        return Err(bad(
+                            "a dynamics row has an entry outside its stage's blocks",
+                        ));
                     }
                 } else {
                     None
@@ -391,7 +408,11 @@ impl OsqpLayoutMap {
     /// and `x_init`, `D_k` from `l_eq` (the first `6(N+1)` lower bounds) into `qp`, in place.
     #[track_caller]
     pub fn update(&self, values: &[f64], l_eq: &[f64], qp: &mut MpcQp) {
-        assert_eq!(values.len(), self.targets.len(), "constraint values of another pattern");
+        assert_eq!(
+            values.len(),
+            self.targets.len(),
+            "constraint values of another pattern"
+        );
         assert_eq!(qp.horizon(), self.horizon, "QP of another horizon");
         for (v, t) in values.iter().zip(&self.targets) {
             if let Some((k, col, row)) = *t {

@@ -58,11 +58,17 @@ fn solve(qp: &MpcQp) -> QpSolution {
 
 /// Largest difference of the input trajectories.
 fn du_max(a: &[InputVector], b: &[InputVector]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).amax()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).amax())
+        .fold(0.0, f64::max)
 }
 
 fn dx_max(a: &[StateVector], b: &[StateVector]) -> f64 {
-    a.iter().zip(b).map(|(x, y)| (x - y).amax()).fold(0.0, f64::max)
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).amax())
+        .fold(0.0, f64::max)
 }
 
 #[test]
@@ -73,17 +79,29 @@ fn agrees_with_clarabel_with_active_bounds() {
     }
     let sol = solve(&qp);
     assert_eq!(sol.status, QpStatus::Solved);
+    assert!(sol.polished);
     let r = solve_with_clarabel(&qp, 1e-10).unwrap();
     assert_eq!(r.status, clarabel::solver::SolverStatus::Solved);
     // The instance must exercise the inequality handling: track bound and accel limit active.
-    assert!(sol.x.iter().skip(1).any(|x| (x[IDX_EY] - 0.7).abs() < 1e-7), "track bound inactive");
-    assert!(sol.u.iter().any(|u| (u[IDX_ACCEL] - 1.0).abs() < 1e-7), "accel limit inactive");
+    assert!(
+        sol.x.iter().skip(1).any(|x| (x[IDX_EY] - 0.7).abs() < 1e-7),
+        "track bound inactive"
+    );
+    assert!(
+        sol.u.iter().any(|u| (u[IDX_ACCEL] - 1.0).abs() < 1e-7),
+        "accel limit inactive"
+    );
     // 1e-6: both solvers stop at relative gaps <= 1e-9..1e-10 on a problem whose weakest input
     // curvature is ~1e-2 (accel), which bounds the distance to the optimum by ~1e-7.
     let du = du_max(&sol.u, &r.u);
     let dx = dx_max(&sol.x, &r.x);
     assert!(du < 1e-6 && dx < 1e-6, "du {du:e} dx {dx:e}");
-    assert!((sol.cost - r.cost).abs() <= 1e-8 * r.cost.abs().max(1.0), "{} vs {}", sol.cost, r.cost);
+    assert!(
+        (sol.cost - r.cost).abs() <= 1e-8 * r.cost.abs().max(1.0),
+        "{} vs {}",
+        sol.cost,
+        r.cost
+    );
 }
 
 #[test]
@@ -101,7 +119,10 @@ fn agrees_with_clarabel_with_steer_step_bound() {
         active |= (step.abs() - 0.004).abs() < 1e-7;
         prev = u[IDX_STEER];
     }
-    assert!(active, "steering-step bound never active: the test would not exercise it");
+    assert!(
+        active,
+        "steering-step bound never active: the test would not exercise it"
+    );
     let r = solve_with_clarabel(&qp, 1e-10).unwrap();
     // 1e-6: as in agrees_with_clarabel_with_active_bounds.
     let du = du_max(&sol.u, &r.u);
@@ -113,12 +134,18 @@ fn agrees_with_dense_kkt_when_only_equalities() {
     let n = 8;
     let mut qp = bicycle_qp(n, 0.03);
     for k in 0..n {
-        qp.set_input_bounds(k, &InputVector::repeat(f64::NEG_INFINITY), &InputVector::repeat(f64::INFINITY));
+        qp.set_input_bounds(
+            k,
+            &InputVector::repeat(f64::NEG_INFINITY),
+            &InputVector::repeat(f64::INFINITY),
+        );
         qp.set_ey_bounds(k + 1, f64::NEG_INFINITY, f64::INFINITY);
     }
-    let mut w = CostWeights::default();
-    w.w_u = [0.0, 0.1]; // accel otherwise has only the weak speed curvature
-    qp.set_weights(w);
+    // Accel otherwise has only the weak curvature through the speed weight.
+    qp.set_weights(CostWeights {
+        w_u: [0.0, 0.1],
+        ..CostWeights::default()
+    });
     let sol = solve(&qp);
     assert_eq!(sol.status, QpStatus::Solved);
     // Dense KKT [[P, A'], [A, 0]] [z; y] = [-q; b] with all rows equalities.
@@ -224,12 +251,14 @@ fn kkt_residuals(qp: &MpcQp, sol: &QpSolution) -> (f64, f64, f64, f64) {
         feas = feas.max(sq.l[r] - az[r]).max(az[r] - sq.u[r]);
         if sq.l[r] != sq.u[r] {
             // y > 0 needs the upper bound active, y < 0 the lower one.
-            sign = sign.max(if sq.u[r].is_finite() { 0.0 } else { y[r] }).max(if sq.l[r].is_finite() {
-                0.0
+            sign = sign
+                .max(if sq.u[r].is_finite() { 0.0 } else { y[r] })
+                .max(if sq.l[r].is_finite() { 0.0 } else { -y[r] });
+            let c = if y[r] > 0.0 {
+                y[r] * (sq.u[r] - az[r])
             } else {
-                -y[r]
-            });
-            let c = if y[r] > 0.0 { y[r] * (sq.u[r] - az[r]) } else { y[r] * (sq.l[r] - az[r]) };
+                y[r] * (sq.l[r] - az[r])
+            };
             comp = comp.max(c.abs());
         }
     }
@@ -237,12 +266,26 @@ fn kkt_residuals(qp: &MpcQp, sol: &QpSolution) -> (f64, f64, f64, f64) {
 }
 
 #[test]
-fn kkt_conditions_hold() {
-    for steer_step in [f64::INFINITY, 0.004] {
+fn kkt_conditions_hold_with_and_without_polish() {
+    for (steer_step, polish) in [
+        (f64::INFINITY, true),
+        (0.004, true),
+        (f64::INFINITY, false),
+        (0.004, false),
+    ] {
         let mut qp = bicycle_qp(12, 0.03);
         qp.set_steer_step_max(steer_step);
-        let sol = solve(&qp);
+        let settings = QpSettings {
+            polish,
+            ..QpSettings::default()
+        };
+        let mut solver = QpSolver::new(12, settings).unwrap();
+        let sol = solver.solve(&qp).unwrap().clone();
         assert_eq!(sol.status, QpStatus::Solved);
+        assert_eq!(
+            sol.polished, polish,
+            "polish accepted iff enabled on this instance"
+        );
         let (stat, feas, sign, comp) = kkt_residuals(&qp, &sol);
         // Stationarity 1e-6: the solver stops at 1e-9 x (1 + gradient scale ~ 50) per augmented
         // row; mapping back to (steer, accel) adds up to N such rows. Feasibility 1e-8: the
@@ -270,14 +313,23 @@ fn infeasible_hard_bounds_give_status_and_soft_form_reports_slack() {
     assert!(sol.slack_active, "slack {:e}", sol.max_ey_slack_m);
     let (below, _) = sol.ey_slack_m[1];
     // 1e-8: slack and e_y are both interior-point outputs at feasibility tolerance 1e-9.
-    assert!((below - (0.9 - sol.x[1][IDX_EY])).abs() < 1e-8, "slack {below} e_y {}", sol.x[1][IDX_EY]);
+    assert!(
+        (below - (0.9 - sol.x[1][IDX_EY])).abs() < 1e-8,
+        "slack {below} e_y {}",
+        sol.x[1][IDX_EY]
+    );
     // The soft form is itself a QP: Clarabel on its sparse form agrees.
     let r = solve_with_clarabel(&qp, 1e-10).unwrap();
     assert_eq!(r.status, clarabel::solver::SolverStatus::Solved);
     // 1e-6: as in agrees_with_clarabel_with_active_bounds.
     let du = du_max(&sol.u, &r.u);
     assert!(du < 1e-6, "du {du:e}");
-    assert!((sol.cost - r.cost).abs() <= 1e-8 * r.cost.abs().max(1.0), "{} vs {}", sol.cost, r.cost);
+    assert!(
+        (sol.cost - r.cost).abs() <= 1e-8 * r.cost.abs().max(1.0),
+        "{} vs {}",
+        sol.cost,
+        r.cost
+    );
 }
 
 #[test]
@@ -297,12 +349,18 @@ fn soft_bounds_without_violation_match_hard_solution() {
 #[test]
 fn iteration_and_time_limits_return_actionable_status() {
     let qp = bicycle_qp(10, 0.03);
-    let settings = QpSettings { max_iter: 2, ..QpSettings::default() };
+    let settings = QpSettings {
+        max_iter: 2,
+        ..QpSettings::default()
+    };
     let mut solver = QpSolver::new(10, settings).unwrap();
     let sol = solver.solve(&qp).unwrap();
     assert_eq!(sol.status, QpStatus::MaxIterations);
     assert_eq!(sol.iterations, 2);
-    let settings = QpSettings { time_limit_s: 0.0, ..QpSettings::default() };
+    let settings = QpSettings {
+        time_limit_s: 0.0,
+        ..QpSettings::default()
+    };
     let mut solver = QpSolver::new(10, settings).unwrap();
     let sol = solver.solve(&qp).unwrap();
     assert_eq!(sol.status, QpStatus::TimeLimit);
@@ -324,12 +382,41 @@ fn bad_data_is_an_error_naming_the_field() {
     qp.dynamics_mut(3).a[(1, 2)] = f64::NAN;
     let mut solver = QpSolver::new(5, QpSettings::default()).unwrap();
     let e = solver.solve(&qp).unwrap_err();
-    assert!(matches!(e, QpError::NonFinite { field: "A", stage: 3, .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            QpError::NonFinite {
+                field: "A",
+                stage: 3,
+                ..
+            }
+        ),
+        "{e}"
+    );
     let mut qp = bicycle_qp(5, 0.03);
     qp.set_ey_bounds(2, 1.0, -1.0);
     let e = solver.solve(&qp).unwrap_err();
-    assert!(matches!(e, QpError::BoundsCrossed { field: "ey", stage: 2, .. }), "{e}");
-    assert!(QpSolver::new(5, QpSettings { step_fraction: 1.5, ..QpSettings::default() }).is_err());
+    assert!(
+        matches!(
+            e,
+            QpError::BoundsCrossed {
+                field: "ey",
+                stage: 2,
+                ..
+            }
+        ),
+        "{e}"
+    );
+    assert!(
+        QpSolver::new(
+            5,
+            QpSettings {
+                step_fraction: 1.5,
+                ..QpSettings::default()
+            }
+        )
+        .is_err()
+    );
 }
 
 #[test]
