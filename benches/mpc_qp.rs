@@ -16,6 +16,29 @@ use pitwall::mpc::qp::io::{find_bench_dir, read_instance, read_reference, read_r
 use pitwall::mpc::qp::sparse::{OsqpLayoutMap, SparseQp, max_abs_difference, mpc_from_osqp};
 use pitwall::mpc::qp::{QpSettings, QpSolver, QpStatus, StateVector};
 
+/// CPU time of the calling thread, seconds. Other agents share the two cores, so wall-clock
+/// time per QP includes preemption; the peers' figures (README) are CPU times too.
+/// `clock_gettime` comes from the C library std already links; no crate wraps it in std.
+fn thread_cpu_s() -> f64 {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    unsafe extern "C" {
+        fn clock_gettime(clock_id: i32, tp: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3; // Linux
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; the call only writes it.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "clock_gettime(CLOCK_THREAD_CPUTIME_ID) failed");
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
+}
+
 /// Timed passes over each sequence (after one warm-up pass); the table shows the pass with the
 /// lowest median, since other processes share the two cores.
 const PASSES: usize = 3;
@@ -53,6 +76,8 @@ struct Row {
     med_ms: f64,
     p99_ms: f64,
     max_ms: f64,
+    wall_med_ms: f64,
+    wall_p99_ms: f64,
     passes: Vec<(f64, f64)>,
     max_steer_err: f64,
     max_accel_err: f64,
@@ -97,15 +122,17 @@ fn run_sequence(
     let mut qp = base.clone();
     let mut solver = QpSolver::new(n, QpSettings::default()).expect("default settings are valid");
     let steps = x_init.len();
-    let mut best: Option<(Vec<f64>, f64)> = None;
+    let mut best: Option<(Vec<f64>, f64, Vec<f64>)> = None;
     let mut passes = Vec::new();
     let (mut es, mut ea, mut ec) = (vec![0.0; steps], vec![0.0; steps], vec![0.0; steps]);
     let mut iters = vec![0u32; steps];
     let (mut not_solved, mut polished) = (0, 0);
     for pass in 0..=PASSES {
         let mut times = vec![0.0; steps];
+        let mut walls = vec![0.0; steps];
         for i in 0..steps {
             let t0 = Instant::now();
+            let c0 = thread_cpu_s();
             // In-place update of what changes at this step, then the solve (both timed, as the
             // peers' "data update" rows).
             if let Some((map, records, nnz)) = relin {
@@ -114,7 +141,8 @@ fn run_sequence(
             }
             qp.set_initial(&StateVector::from_column_slice(&x_init[i]), steer_prev[i]);
             let sol = solver.solve(&qp).expect("benchmark data are valid");
-            times[i] = t0.elapsed().as_secs_f64() * 1e3;
+            times[i] = (thread_cpu_s() - c0) * 1e3;
+            walls[i] = t0.elapsed().as_secs_f64() * 1e3;
 
             if pass == 0 {
                 es[i] = (sol.u[0][0] - ref_u0[i][0]).abs();
@@ -133,10 +161,11 @@ fn run_sequence(
         let med = percentile(&sorted, 50.0);
         passes.push((med, percentile(&sorted, 99.0)));
         if best.as_ref().is_none_or(|b| med < b.1) {
-            best = Some((sorted, med));
+            walls.sort_by(f64::total_cmp);
+            best = Some((sorted, med, walls));
         }
     }
-    let (sorted, med) = best.expect("at least one timed pass");
+    let (sorted, med, walls) = best.expect("at least one timed pass");
     let mut ea_sorted = ea.clone();
     ea_sorted.sort_by(f64::total_cmp);
     let mut it_sorted = iters.clone();
@@ -147,6 +176,8 @@ fn run_sequence(
         med_ms: med,
         p99_ms: percentile(&sorted, 99.0),
         max_ms: *sorted.last().expect("steps"),
+        wall_med_ms: percentile(&walls, 50.0),
+        wall_p99_ms: percentile(&walls, 99.0),
         passes,
         max_steer_err: es.iter().copied().fold(0.0, f64::max),
         max_accel_err: ea.iter().copied().fold(0.0, f64::max),
@@ -184,7 +215,7 @@ fn main() {
         load.trim()
     );
     println!(
-        "time = wall clock per QP (in-place update + solve), best of {PASSES} passes by median; peers: CPU ms (README)"
+        "time = thread CPU ms per QP (in-place update + solve; wall clock beside it), best of {PASSES} passes by median; peers: CPU ms (README)"
     );
     let mut rows = Vec::new();
     for n in [20usize, 30, 50] {
@@ -256,9 +287,9 @@ fn main() {
     }
     println!();
     println!(
-        "| N | mode | median ms | p99 ms | max ms | passes (med/p99) | max steer err rad | max accel err m/s2 (median) | max rel cost err | iters med/max | not solved | polished |"
+        "| N | mode | CPU median ms | CPU p99 ms | CPU max ms | wall median/p99 ms | passes CPU (med/p99) | max steer err rad | max accel err m/s2 (median) | max rel cost err | iters med/max | not solved | polished |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         let passes: Vec<String> = r
             .passes
@@ -266,12 +297,14 @@ fn main() {
             .map(|(m, p)| format!("{m:.3}/{p:.3}"))
             .collect();
         println!(
-            "| {} | {} | {:.3} | {:.3} | {:.3} | {} | {:.1e} | {:.1e} ({:.1e}) | {:.1e} | {}/{} | {} | {}/500 |",
+            "| {} | {} | {:.3} | {:.3} | {:.3} | {:.3}/{:.3} | {} | {:.1e} | {:.1e} ({:.1e}) | {:.1e} | {}/{} | {} | {}/500 |",
             r.n,
             r.mode,
             r.med_ms,
             r.p99_ms,
             r.max_ms,
+            r.wall_med_ms,
+            r.wall_p99_ms,
             passes.join(" "),
             r.max_steer_err,
             r.max_accel_err,
@@ -315,10 +348,12 @@ fn main() {
         }
     }
     println!();
+    let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
+    println!("load average at the end: {}", load.trim());
     for r in rows.iter().filter(|r| r.n == 30) {
         let ok = r.med_ms <= 0.3 && r.p99_ms <= 1.0 && r.max_steer_err <= 1e-6 && r.not_solved == 0;
         println!(
-            "target N=30 {}: median <= 0.3 ms, p99 <= 1 ms, first steer <= 1e-6 rad on every step: {}",
+            "target N=30 {} (CPU time): median <= 0.3 ms, p99 <= 1 ms, first steer <= 1e-6 rad on every step: {}",
             r.mode,
             if ok { "met" } else { "NOT met" }
         );

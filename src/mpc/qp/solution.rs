@@ -27,7 +27,9 @@ impl QpStatus {
 }
 
 /// Solution of one MPC QP, in the problem's stage layout. Preallocated by the solver and
-/// overwritten by every solve.
+/// overwritten by every solve (also a failed one, with its last iterate): a controller keeps
+/// its plan in its own `QpSolution` ([`QpSolution::copy_from`] after a success,
+/// [`QpSolution::shift_in_place`] after a failure).
 #[derive(Debug, Clone)]
 pub struct QpSolution {
     /// How the solve ended.
@@ -65,7 +67,9 @@ pub struct QpSolution {
 }
 
 impl QpSolution {
-    pub(crate) fn new(horizon: usize) -> Self {
+    /// An empty solution for horizon `horizon` (status `NumericalError`, zero trajectories):
+    /// the controller's buffer for the plan it follows.
+    pub fn new(horizon: usize) -> Self {
         let n = horizon;
         Self {
             status: QpStatus::NumericalError,
@@ -84,6 +88,35 @@ impl QpSolution {
             dual_u: vec![InputVector::zeros(); n],
             dual_steer_step: vec![0.0; n],
         }
+    }
+
+    /// Copies `other` into `self` without allocating (the controller keeps the last good plan
+    /// this way, to shift it after a failed solve).
+    ///
+    /// # Panics
+    /// If the horizons differ.
+    #[track_caller]
+    pub fn copy_from(&mut self, other: &QpSolution) {
+        assert_eq!(
+            self.horizon(),
+            other.horizon(),
+            "solutions of different horizons"
+        );
+        self.status = other.status;
+        self.x.copy_from_slice(&other.x);
+        self.u.copy_from_slice(&other.u);
+        self.ey_slack_m.copy_from_slice(&other.ey_slack_m);
+        self.max_ey_slack_m = other.max_ey_slack_m;
+        self.slack_active = other.slack_active;
+        self.cost = other.cost;
+        self.iterations = other.iterations;
+        self.polished = other.polished;
+        self.solve_time_s = other.solve_time_s;
+        self.residuals = other.residuals;
+        self.dual_dynamics.copy_from_slice(&other.dual_dynamics);
+        self.dual_ey.copy_from_slice(&other.dual_ey);
+        self.dual_u.copy_from_slice(&other.dual_u);
+        self.dual_steer_step.copy_from_slice(&other.dual_steer_step);
     }
 
     /// Horizon N.

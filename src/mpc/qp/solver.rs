@@ -24,7 +24,7 @@
 //! 1992; Rao, Wright, Rawlings, "Application of interior-point methods to model predictive
 //! control", JOTA 1998 (the Riccati-based Newton step); Frison, Diehl, "HPIPM", IFAC 2020.
 //!
-//! Cost: O(N) per iteration (about 1000 flops pairs per stage); no allocation after
+//! Cost: O(N) per iteration (about 1000 multiply-adds per stage); no allocation after
 //! [`QpSolver::new`].
 
 use std::time::Instant;
@@ -327,8 +327,9 @@ impl QpSolver {
             && self.has_hard_state_bound(qp)
         {
             // The trajectory reported stays the failed run's last iterate (written above).
+            // Phase I shares the time budget: past it the status stays the failure's.
             self.load(qp, Mode::PhaseOne);
-            let (end1, _) = self.run(start, false);
+            let (end1, _) = self.run(start, true);
             if end1 == RunEnd::Converged
                 && self.phase_one_violation() > self.settings.slack_active_tol_m
             {

@@ -365,8 +365,10 @@ fn iteration_and_time_limits_return_actionable_status() {
     let sol = solver.solve(&qp).unwrap();
     assert_eq!(sol.status, QpStatus::TimeLimit);
     assert!(sol.iterations >= 1);
-    // The fallback: the previous solution shifted by one step.
-    let mut full = solve(&qp);
+    // The fallback: the previous solution, kept without allocation, shifted by one step.
+    let mut full = QpSolution::new(10);
+    full.copy_from(&solve(&qp));
+    assert_eq!(full.status, QpStatus::Solved);
     let u1 = full.u[1];
     let (u_last, x2) = (full.u[9], full.x[2]);
     full.shift_in_place();
@@ -442,4 +444,25 @@ fn benchmark_n30_first_step_matches_exact_optimum() {
     // 1e-6 relative: J ~ 1..100, the optimum's cost is insensitive to first-order errors.
     let e_cost = (sol.cost - reference.fixed_cost[0]).abs() / reference.fixed_cost[0];
     assert!(e_cost < 1e-6, "cost off by {e_cost:e} (relative)");
+}
+
+#[test]
+fn sparse_form_round_trips_through_the_stage_form() {
+    let qp = bicycle_qp(7, 0.03);
+    let sq = SparseQp::from_mpc(&qp);
+    let back = mpc_from_osqp(&sq, 7).unwrap();
+    let diff = max_abs_difference(&SparseQp::from_mpc(&back), &sq).expect("same shapes");
+    // 1e-12: references go through -q / (2 w) and back (a few ulps of values up to ~1e3).
+    assert!(diff < 1e-12, "round trip differs by {diff:e}");
+    assert_eq!(back.steer_prev_rad(), qp.steer_prev_rad());
+    // The per-step update from raw values writes the same stage data.
+    let map = sparse::OsqpLayoutMap::new(&sq.a, 7).unwrap();
+    let mut blank = MpcQp::new(7);
+    map.update(&sq.a.nzval, &sq.l[..NX * 8], &mut blank);
+    for k in 0..7 {
+        assert_eq!(blank.a(k), qp.a(k));
+        assert_eq!(blank.b(k), qp.b(k));
+        assert_eq!(blank.d(k), qp.d(k));
+    }
+    assert_eq!(blank.x_init(), qp.x_init());
 }
