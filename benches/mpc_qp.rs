@@ -5,9 +5,12 @@
 //!
 //! Run: `cargo bench --bench mpc_qp`. Data: `$PITWALL_BENCH_MPC` or `../shared/bench/mpc`
 //! (`../../shared/...` from a worktree). The relin sequences for N = 20 and 50 are not shipped;
-//! regenerate them with `python gen_qp.py DIR` (numpy, scipy) and point
-//! `PITWALL_BENCH_MPC_RELIN` at `DIR` (default: `target/bench_mpc`); missing ones are skipped
-//! with the reason printed.
+//! regenerate them (numpy + scipy, e.g. in a venv under `target/`) with
+//! `python -c "import sys; sys.path.insert(0, 'SHARED/bench/mpc'); import gen_qp; [gen_qp.dump(n, 'target/bench_mpc', None) for n in (20, 50)]"`
+//! (`gen_qp.py`'s own main also needs the clarabel Python package for its reference solutions)
+//! and point `PITWALL_BENCH_MPC_RELIN` at the directory if it is not `target/bench_mpc`;
+//! missing ones are skipped with the reason printed. The references `ref_N*.json` (shipped)
+//! cover both modes for every N.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -243,7 +246,7 @@ fn main() {
         rows.push(run_sequence(n, "fixed", &qp, fixed));
         match relin_path(&dir, n).map(|p| read_relin(&p)) {
             None => println!(
-                "N={n} relin: skipped (no seq_relin_N{n}.json: run `python gen_qp.py target/bench_mpc` with numpy + scipy)"
+                "N={n} relin: skipped (no seq_relin_N{n}.json in data/ or target/bench_mpc: regenerate it with gen_qp.dump({n}, 'target/bench_mpc', None), numpy + scipy; see this file's docs)"
             ),
             Some(Err(e)) => println!("N={n} relin: skipped ({e})"),
             Some(Ok(seq)) => {

@@ -105,7 +105,7 @@ pub struct BenchReference {
 fn read(path: &Path) -> Result<Vec<u8>, BenchDataError> {
     std::fs::read(path).map_err(|e| BenchDataError {
         path: path.to_owned(),
-        reason: format!("{e}: generate it with `python gen_qp.py` in shared/bench/mpc"),
+        reason: format!("{e}: generate it with shared/bench/mpc/gen_qp.py (numpy + scipy)"),
     })
 }
 
@@ -188,7 +188,7 @@ pub fn read_relin(header_path: &Path) -> Result<RelinSequence, BenchDataError> {
         return Err(BenchDataError {
             path: raw_path,
             reason: format!(
-                "{} bytes, expected {} steps x {} f64: regenerate with `python gen_qp.py`",
+                "{} bytes, expected {} steps x {} f64: regenerate it with shared/bench/mpc/gen_qp.py",
                 raw.len(),
                 h.steps,
                 per
