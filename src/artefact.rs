@@ -141,12 +141,7 @@ impl Header {
     }
 
     /// Checks that this header is `expected` at a version this build reads.
-    pub fn check(
-        &self,
-        path: &Path,
-        expected: &str,
-        max_version: u32,
-    ) -> Result<(), ArtefactError> {
+    pub fn check(&self, path: &Path, expected: &str, max_version: u32) -> Result<(), ArtefactError> {
         if self.schema != expected {
             return Err(ArtefactError::WrongSchema {
                 path: path.to_path_buf(),
@@ -270,22 +265,17 @@ pub struct JsonArtefact<T> {
 }
 
 /// Writes `body` as pretty JSON with `header`, atomically.
-pub fn write_json<T: Serialize>(
-    path: &Path,
-    header: &Header,
-    body: &T,
-) -> Result<(), ArtefactError> {
+pub fn write_json<T: Serialize>(path: &Path, header: &Header, body: &T) -> Result<(), ArtefactError> {
     #[derive(Serialize)]
     struct Out<'a, T> {
         header: &'a Header,
         #[serde(flatten)]
         body: &'a T,
     }
-    let text =
-        serde_json::to_string_pretty(&Out { header, body }).map_err(|e| ArtefactError::Format {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        })?;
+    let text = serde_json::to_string_pretty(&Out { header, body }).map_err(|e| ArtefactError::Format {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
     write_bytes_atomic(path, format!("{text}\n").as_bytes())
 }
 
@@ -299,11 +289,10 @@ pub fn read_json<T: for<'de> Deserialize<'de>>(
         path: path.to_path_buf(),
         source,
     })?;
-    let value: serde_json::Value =
-        serde_json::from_str(&text).map_err(|e| ArtefactError::Format {
-            path: path.to_path_buf(),
-            message: format!("not valid JSON: {e}"),
-        })?;
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| ArtefactError::Format {
+        path: path.to_path_buf(),
+        message: format!("not valid JSON: {e}"),
+    })?;
     let header: Header = match value.get("header") {
         Some(h) => serde_json::from_value(h.clone()).map_err(|e| ArtefactError::Format {
             path: path.to_path_buf(),
@@ -348,17 +337,7 @@ mod tests {
         assert_eq!(h2, h);
         assert_eq!(b2, body);
         let e = read_json::<Body>(&p, "pitwall.test", 1).unwrap_err();
-        assert!(
-            matches!(
-                e,
-                ArtefactError::TooNew {
-                    found: 2,
-                    max: 1,
-                    ..
-                }
-            ),
-            "{e}"
-        );
+        assert!(matches!(e, ArtefactError::TooNew { found: 2, max: 1, .. }), "{e}");
         let e = read_json::<Body>(&p, "pitwall.other", 9).unwrap_err();
         assert!(matches!(e, ArtefactError::WrongSchema { .. }), "{e}");
     }
