@@ -1,0 +1,78 @@
+//! Errors of reading lap tables and computing residuals.
+
+use std::path::PathBuf;
+
+/// What can go wrong between a lap table and a residual table.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum ResidualError {
+    /// A column the computation needs is not in the table.
+    #[error(
+        "{path}: no column `{column}` ({need}); the lap table from `pitwall ingest` has it: re-run ingest or add the column"
+    )]
+    MissingColumn {
+        /// The table.
+        path: PathBuf,
+        /// The missing column.
+        column: String,
+        /// What it is used for.
+        need: String,
+    },
+    /// A column has a type that cannot be read as numbers (or strings, booleans).
+    #[error("{path}: column `{column}` is {found}, expected {expected}")]
+    WrongType {
+        /// The table.
+        path: PathBuf,
+        /// The column.
+        column: String,
+        /// Its type.
+        found: String,
+        /// What was expected.
+        expected: String,
+    },
+    /// Too few usable rows.
+    #[error(
+        "{path}: {have} usable rows ({why}); at least {need} are needed: record more data or lower `--min-speed`"
+    )]
+    TooFewRows {
+        /// The table.
+        path: PathBuf,
+        /// Usable rows.
+        have: usize,
+        /// Rows needed.
+        need: usize,
+        /// Why rows were dropped.
+        why: String,
+    },
+    /// A setting is out of range.
+    #[error("invalid setting `{name}` = {value}: {need}")]
+    InvalidConfig {
+        /// The setting.
+        name: String,
+        /// Its value.
+        value: String,
+        /// What is allowed.
+        need: String,
+    },
+    /// The residual table is not one pitwall wrote (wrong or newer schema).
+    #[error(transparent)]
+    Artefact(#[from] crate::artefact::ArtefactError),
+    /// Polars failed to read, query or write a table.
+    #[error("{path}: {message}")]
+    Table {
+        /// The file (or `<memory>`).
+        path: PathBuf,
+        /// What polars said.
+        message: String,
+    },
+}
+
+impl ResidualError {
+    /// Wraps a polars error with the file it concerns.
+    pub fn table(path: impl Into<PathBuf>, e: impl std::fmt::Display) -> Self {
+        Self::Table {
+            path: path.into(),
+            message: e.to_string(),
+        }
+    }
+}
