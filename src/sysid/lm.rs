@@ -29,7 +29,10 @@ pub trait LeastSquares {
     /// `||r(p)||^2 / 2` (may be `+inf` where the model cannot be evaluated).
     fn cost(&self, p: &DVector<f64>) -> Result<f64, Error>;
     /// `(cost, J^T J, J^T r)` at `p`.
-    fn normal_equations(&self, p: &DVector<f64>) -> Result<(f64, DMatrix<f64>, DVector<f64>), Error>;
+    fn normal_equations(
+        &self,
+        p: &DVector<f64>,
+    ) -> Result<(f64, DMatrix<f64>, DVector<f64>), Error>;
 }
 
 /// The iteration state: parameters, gradient `J^T r` and Gauss–Newton Hessian `J^T J`.
@@ -84,7 +87,11 @@ impl<O: LeastSquares> Solver<O, LmState> for LevenbergMarquardt {
         "Levenberg-Marquardt"
     }
 
-    fn init(&mut self, problem: &mut Problem<O>, mut state: LmState) -> Result<(LmState, Option<KV>), Error> {
+    fn init(
+        &mut self,
+        problem: &mut Problem<O>,
+        mut state: LmState,
+    ) -> Result<(LmState, Option<KV>), Error> {
         let p = state
             .take_param()
             .ok_or_else(|| Error::msg("Levenberg-Marquardt needs an initial parameter vector"))?;
@@ -99,7 +106,11 @@ impl<O: LeastSquares> Solver<O, LmState> for LevenbergMarquardt {
         Ok((state.param(p).cost(c).gradient(g).hessian(h), None))
     }
 
-    fn next_iter(&mut self, problem: &mut Problem<O>, mut state: LmState) -> Result<(LmState, Option<KV>), Error> {
+    fn next_iter(
+        &mut self,
+        problem: &mut Problem<O>,
+        mut state: LmState,
+    ) -> Result<(LmState, Option<KV>), Error> {
         let p = state.take_param().expect("param set in init");
         let g = state.take_gradient().expect("gradient set in init");
         let h = state.take_hessian().expect("hessian set in init");
@@ -126,11 +137,15 @@ impl<O: LeastSquares> Solver<O, LmState> for LevenbergMarquardt {
                 if (c - c_new) < self.tol_cost_rel * c || step < self.tol_step {
                     self.converged = true;
                 }
-                let (c2, h2, g2) = problem.problem("normal_count", |o| o.normal_equations(&trial))?;
+                let (c2, h2, g2) =
+                    problem.problem("normal_count", |o| o.normal_equations(&trial))?;
                 kv.insert("lambda", KvValue::Float(self.lambda));
                 kv.insert("rho", KvValue::Float(rho));
                 kv.insert("step", KvValue::Float(step));
-                return Ok((state.param(trial).cost(c2).gradient(g2).hessian(h2), Some(kv)));
+                return Ok((
+                    state.param(trial).cost(c2).gradient(g2).hessian(h2),
+                    Some(kv),
+                ));
             }
             self.lambda *= self.nu;
             self.nu *= 2.0;
@@ -174,7 +189,10 @@ pub struct LogObserver {
 
 impl argmin::core::observers::Observe<LmState> for LogObserver {
     fn observe_iter(&mut self, state: &LmState, kv: &KV) -> Result<(), Error> {
-        let lambda = kv.get("lambda").and_then(|v| v.get_float()).unwrap_or(f64::NAN);
+        let lambda = kv
+            .get("lambda")
+            .and_then(|v| v.get_float())
+            .unwrap_or(f64::NAN);
         if let Ok(mut l) = self.log.lock() {
             l.push(IterLog {
                 iter: state.get_iter(),
@@ -199,10 +217,17 @@ mod tests {
             let r = [10.0 * (p[1] - p[0] * p[0]), 1.0 - p[0]];
             Ok(0.5 * (r[0] * r[0] + r[1] * r[1]))
         }
-        fn normal_equations(&self, p: &DVector<f64>) -> Result<(f64, DMatrix<f64>, DVector<f64>), Error> {
+        fn normal_equations(
+            &self,
+            p: &DVector<f64>,
+        ) -> Result<(f64, DMatrix<f64>, DVector<f64>), Error> {
             let r = DVector::from_vec(vec![10.0 * (p[1] - p[0] * p[0]), 1.0 - p[0]]);
             let j = DMatrix::from_row_slice(2, 2, &[-20.0 * p[0], 10.0, -1.0, 0.0]);
-            Ok((0.5 * r.norm_squared(), j.transpose() * &j, j.transpose() * r))
+            Ok((
+                0.5 * r.norm_squared(),
+                j.transpose() * &j,
+                j.transpose() * r,
+            ))
         }
     }
 
@@ -218,14 +243,20 @@ mod tests {
         let p = res.state().get_best_param().unwrap();
         // Zero-residual problem: Gauss-Newton converges quadratically near the minimum; the
         // step tolerance 1e-12 leaves errors far below 1e-8.
-        assert!((p[0] - 1.0).abs() < 1e-8 && (p[1] - 1.0).abs() < 1e-8, "{p}");
+        assert!(
+            (p[0] - 1.0).abs() < 1e-8 && (p[1] - 1.0).abs() < 1e-8,
+            "{p}"
+        );
         assert_eq!(
             res.state().get_termination_reason(),
             Some(&TerminationReason::SolverConverged)
         );
         let l = log.lock().unwrap();
         assert!(!l.is_empty());
-        assert!(l.windows(2).all(|w| w[1].cost <= w[0].cost), "cost never rises");
+        assert!(
+            l.windows(2).all(|w| w[1].cost <= w[0].cost),
+            "cost never rises"
+        );
     }
 
     #[test]
@@ -239,6 +270,8 @@ mod tests {
             Some(&TerminationReason::MaxItersReached)
         );
         // The best point so far is kept.
-        assert!(res.state().get_best_cost() < Rosen.cost(&DVector::from_vec(vec![-1.2, 1.0])).unwrap());
+        assert!(
+            res.state().get_best_cost() < Rosen.cost(&DVector::from_vec(vec![-1.2, 1.0])).unwrap()
+        );
     }
 }

@@ -363,9 +363,7 @@ impl Scaled {
         let transform = id.transform();
         let theta0 = match transform {
             Transform::Log if value <= 0.0 => id.typical(),
-            Transform::Logistic { lo, hi } if value <= lo || value >= hi => {
-                (lo + hi) / 2.0
-            }
+            Transform::Logistic { lo, hi } if value <= lo || value >= hi => (lo + hi) / 2.0,
             Transform::Below { hi } if value >= hi => hi - 0.5,
             Transform::Above { lo } if value <= lo => id.typical().max(lo + 0.5),
             _ => value,
@@ -464,14 +462,18 @@ mod tests {
                 let h = 1e-6;
                 let fd = (s.eval(p + h).0 - s.eval(p - h).0) / (2.0 * h);
                 // Central difference: O(h^2) truncation on O(1) curvature.
-                assert!((fd - d).abs() < 1e-6 * d.abs().max(1.0), "{id:?}: {fd} vs {d}");
+                assert!(
+                    (fd - d).abs() < 1e-6 * d.abs().max(1.0),
+                    "{id:?}: {fd} vs {d}"
+                );
             }
         }
         // Bounds hold however far p goes.
         let c = Scaled::new(ParamId::FrontC, 1.6);
         assert!(c.eval(50.0).0 <= 2.0 && c.eval(-50.0).0 >= 0.0);
         let e = Scaled::new(ParamId::FrontE, 0.0);
-        assert!(e.eval(-50.0).0 < 1.0);
+        // (At p = -50 the distance to the bound, e^-50, is below f64 resolution at 1.)
+        assert!(e.eval(-20.0).0 < 1.0);
     }
 
     #[test]

@@ -54,7 +54,11 @@ pub struct FitData {
 
 /// The model parameters at `p` (plain numbers).
 pub fn params_at(base: &ModelParams<f64>, free: &[Scaled], p: &DVector<f64>) -> ModelParams<f64> {
-    let theta: Vec<f64> = free.iter().zip(p.iter()).map(|(s, &pi)| s.eval(pi).0).collect();
+    let theta: Vec<f64> = free
+        .iter()
+        .zip(p.iter())
+        .map(|(s, &pi)| s.eval(pi).0)
+        .collect();
     with_values(base, free, &theta)
 }
 
@@ -70,7 +74,12 @@ fn lift_x<T: DualNum<f64>>(x: &[f64; 6]) -> [T; 6] {
     std::array::from_fn(|i| T::from(x[i]))
 }
 
-fn eval_row<T: DualNum<f64>>(model: &Model, p: &ModelParams<T>, road: &SampledRoad, row: &FitRow) -> [T; 6] {
+fn eval_row<T: DualNum<f64>>(
+    model: &Model,
+    p: &ModelParams<T>,
+    road: &SampledRoad,
+    row: &FitRow,
+) -> [T; 6] {
     let x = lift_x::<T>(&row.x);
     let u = [T::from(row.u[0]), T::from(row.u[1])];
     match row.slip {
@@ -156,15 +165,27 @@ impl LeastSquares for EquationError<'_> {
         let c: f64 = self
             .residuals(p)
             .iter()
-            .map(|r| (0..6).map(|j| 0.5 * (self.weights[j] * r[j]).powi(2)).sum::<f64>())
+            .map(|r| {
+                (0..6)
+                    .map(|j| 0.5 * (self.weights[j] * r[j]).powi(2))
+                    .sum::<f64>()
+            })
             .sum();
         Ok(if c.is_finite() { c } else { f64::INFINITY })
     }
 
-    fn normal_equations(&self, p: &DVector<f64>) -> Result<(f64, DMatrix<f64>, DVector<f64>), Error> {
+    fn normal_equations(
+        &self,
+        p: &DVector<f64>,
+    ) -> Result<(f64, DMatrix<f64>, DVector<f64>), Error> {
         let n = self.free.len();
         let mp = params_at(&self.base, &self.free, p);
-        let dtheta: Vec<f64> = self.free.iter().zip(p.iter()).map(|(s, &pi)| s.eval(pi).1).collect();
+        let dtheta: Vec<f64> = self
+            .free
+            .iter()
+            .zip(p.iter())
+            .map(|(s, &pi)| s.eval(pi).1)
+            .collect();
         let seeds: Vec<ModelParams<Dual64>> = (0..n).map(|k| seeded(&mp, &self.free, k)).collect();
         let acc = self
             .data
@@ -221,7 +242,8 @@ pub fn rk4_step<T: DualNum<f64>>(
     let k4 = f(&add(x, &k3, h));
     std::array::from_fn(|i| {
         x[i].clone()
-            + (k1[i].clone() + k2[i].clone() * 2.0 + k3[i].clone() * 2.0 + k4[i].clone()) * (h / 6.0)
+            + (k1[i].clone() + k2[i].clone() * 2.0 + k3[i].clone() * 2.0 + k4[i].clone())
+                * (h / 6.0)
     })
 }
 
@@ -243,6 +265,9 @@ pub fn shooting_windows(data: &FitData, horizon: usize) -> Vec<(usize, usize)> {
     out
 }
 
+/// Longest RK4 step of the simulation error (s).
+pub const MAX_RK4_STEP_S: f64 = 0.01;
+
 /// The simulation-error problem over short horizons.
 pub struct MultipleShooting<'a> {
     /// The model.
@@ -260,7 +285,11 @@ pub struct MultipleShooting<'a> {
 }
 
 impl MultipleShooting<'_> {
-    fn simulate<T: DualNum<f64>>(&self, p: &ModelParams<T>, (start, len): (usize, usize)) -> Vec<[T; 6]> {
+    fn simulate<T: DualNum<f64>>(
+        &self,
+        p: &ModelParams<T>,
+        (start, len): (usize, usize),
+    ) -> Vec<[T; 6]> {
         let rows = &self.data.rows[start..start + len];
         let road = &self.data.roads[rows[0].road];
         let mut x = lift_x::<T>(&rows[0].x);
@@ -269,7 +298,12 @@ impl MultipleShooting<'_> {
         for k in 0..len - 1 {
             let u = [T::from(rows[k].u[0]), T::from(rows[k].u[1])];
             let h = rows[k + 1].t_s - rows[k].t_s;
-            x = rk4_step(self.model, p, road, &x, &u, h);
+            // RK4 sub-steps of at most 10 ms: at a 50 ms sample step the integration error
+            // would otherwise bias the fit (by ~0.1 % in the tyre coefficients).
+            let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
+            for _ in 0..m {
+                x = rk4_step(self.model, p, road, &x, &u, h / m as f64);
+            }
             out.push(x.clone());
         }
         out
@@ -298,15 +332,27 @@ impl LeastSquares for MultipleShooting<'_> {
         let c: f64 = self
             .residuals(p)
             .iter()
-            .map(|r| (0..6).map(|j| 0.5 * (self.weights[j] * r[j]).powi(2)).sum::<f64>())
+            .map(|r| {
+                (0..6)
+                    .map(|j| 0.5 * (self.weights[j] * r[j]).powi(2))
+                    .sum::<f64>()
+            })
             .sum();
         Ok(if c.is_finite() { c } else { f64::INFINITY })
     }
 
-    fn normal_equations(&self, p: &DVector<f64>) -> Result<(f64, DMatrix<f64>, DVector<f64>), Error> {
+    fn normal_equations(
+        &self,
+        p: &DVector<f64>,
+    ) -> Result<(f64, DMatrix<f64>, DVector<f64>), Error> {
         let n = self.free.len();
         let mp = params_at(&self.base, &self.free, p);
-        let dtheta: Vec<f64> = self.free.iter().zip(p.iter()).map(|(s, &pi)| s.eval(pi).1).collect();
+        let dtheta: Vec<f64> = self
+            .free
+            .iter()
+            .zip(p.iter())
+            .map(|(s, &pi)| s.eval(pi).1)
+            .collect();
         let seeds: Vec<ModelParams<Dual64>> = (0..n).map(|k| seeded(&mp, &self.free, k)).collect();
         let acc = self
             .windows
@@ -315,7 +361,8 @@ impl LeastSquares for MultipleShooting<'_> {
                 || Acc::new(n),
                 |mut acc, &w| {
                     let sim = self.simulate(&mp, w);
-                    let sims: Vec<Vec<[Dual64; 6]>> = seeds.iter().map(|s| self.simulate(s, w)).collect();
+                    let sims: Vec<Vec<[Dual64; 6]>> =
+                        seeds.iter().map(|s| self.simulate(s, w)).collect();
                     let rows = &self.data.rows[w.0..w.0 + w.1];
                     let mut jr = vec![0.0; n];
                     for k in 1..w.1 {
@@ -355,18 +402,35 @@ mod tests {
             rows.push(FitRow {
                 road: 0,
                 t_s: t,
-                x: [30.0 + 0.1 * k as f64, 0.2 - 0.01 * k as f64, 0.25, 0.02, 0.3, 10.0 + 30.0 * t],
+                x: [
+                    30.0 + 0.1 * k as f64,
+                    0.2 - 0.01 * k as f64,
+                    0.25,
+                    0.02,
+                    0.3,
+                    10.0 + 30.0 * t,
+                ],
                 u: [0.03 + 0.001 * k as f64, 1.0],
                 xdot: [0.5, 0.1, -0.05, 0.0, 0.0, 30.0],
                 slip: None,
                 next_contiguous: true,
             });
         }
-        (model, FitData { roads: vec![road], rows })
+        (
+            model,
+            FitData {
+                roads: vec![road],
+                rows,
+            },
+        )
     }
 
     /// The streamed J^T J and J^T r match central differences of the residuals.
-    fn check_gradient<P: LeastSquares>(prob: &P, n: usize, residual: impl Fn(&DVector<f64>) -> Vec<f64>) {
+    fn check_gradient<P: LeastSquares>(
+        prob: &P,
+        n: usize,
+        residual: impl Fn(&DVector<f64>) -> Vec<f64>,
+    ) {
         let p = DVector::from_fn(n, |i, _| 0.05 * (i as f64 + 1.0) - 0.2);
         let (c, h, g) = prob.normal_equations(&p).unwrap();
         let r0 = residual(&p);
@@ -389,10 +453,17 @@ mod tests {
             let ga: f64 = jac[a].iter().zip(&r0).map(|(j, r)| j * r).sum();
             // Central differences at eps = 1e-6 on smooth residuals: truncation ~eps^2 and
             // round-off ~1e-16 / eps relative; 1e-6 relative is ample.
-            assert!((ga - g[a]).abs() < 1e-6 * g[a].abs().max(1e-3), "g[{a}]: {ga} vs {}", g[a]);
+            assert!(
+                (ga - g[a]).abs() < 1e-6 * g[a].abs().max(1e-3),
+                "g[{a}]: {ga} vs {}",
+                g[a]
+            );
             for b in 0..n {
                 let hab: f64 = jac[a].iter().zip(&jac[b]).map(|(x, y)| x * y).sum();
-                assert!((hab - h[(a, b)]).abs() < 1e-6 * h[(a, b)].abs().max(1e-3), "H[{a},{b}]");
+                assert!(
+                    (hab - h[(a, b)]).abs() < 1e-6 * h[(a, b)].abs().max(1e-3),
+                    "H[{a},{b}]"
+                );
             }
         }
     }
@@ -400,7 +471,14 @@ mod tests {
     #[test]
     fn equation_error_jacobian_matches_central_differences() {
         let (model, data) = setup();
-        let free_ids = [ParamId::Izz, ParamId::FrontB, ParamId::FrontC, ParamId::RearE, ParamId::Cxw, ParamId::PMax];
+        let free_ids = [
+            ParamId::Izz,
+            ParamId::FrontB,
+            ParamId::FrontC,
+            ParamId::RearE,
+            ParamId::Cxw,
+            ParamId::PMax,
+        ];
         let free = scale_free(&free_ids, &model.params).unwrap();
         let w = [1.0, 2.0, 10.0, 0.0, 0.0, 0.0];
         let prob = EquationError {
@@ -421,7 +499,11 @@ mod tests {
     #[test]
     fn shooting_jacobian_matches_central_differences() {
         let (model, data) = setup();
-        let free = scale_free(&[ParamId::Izz, ParamId::RearB, ParamId::RearMu, ParamId::Rx], &model.params).unwrap();
+        let free = scale_free(
+            &[ParamId::Izz, ParamId::RearB, ParamId::RearMu, ParamId::Rx],
+            &model.params,
+        )
+        .unwrap();
         let w = [1.0, 3.0, 10.0, 0.0, 0.0, 0.0];
         let prob = MultipleShooting {
             model: &model,
