@@ -310,3 +310,186 @@ fn write_parquet(path: &Path, log: &RawLog, header: &Header) -> Result<(), LogEr
     })?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::log::mcap_json::{McapOptions, read_mcap, read_mcap_bytes};
+    use crate::log::raw::{ExtraChannel, ExtraMessage};
+    use crate::log::{ReadOptions, read_log};
+
+    /// A log with awkward values: long decimals, tiny and negative numbers, optional fields
+    /// present on some samples only.
+    pub(crate) fn sample_log(n_state: usize) -> RawLog {
+        let state = (0..n_state)
+            .map(|k| {
+                let t = k as f64 * 0.01;
+                StateSample {
+                    t,
+                    x: 100.0 * (0.1 * t).cos() + 1e-9 * k as f64,
+                    y: -50.0 * (0.1 * t).sin(),
+                    psi: (0.3 * t).sin() * 3.0,
+                    vx: 30.0 + 1.0 / 3.0,
+                    vy: -1e-300 * k as f64,
+                    yaw_rate: 0.1 * (t + 0.1).ln(),
+                    ax: (k % 3 == 0).then_some(0.25 * k as f64),
+                    ay: Some(std::f64::consts::E * k as f64),
+                }
+            })
+            .collect();
+        let control = (0..n_state.div_ceil(5))
+            .map(|k| ControlSample {
+                t: k as f64 * 0.05,
+                steer: 0.01 * (k as f64).sqrt(),
+                accel_cmd: -2.0 + 0.1 * k as f64,
+                pedal: (k % 2 == 0).then_some(0.5),
+            })
+            .collect();
+        RawLog {
+            state,
+            control,
+            extra_channels: vec![ExtraChannel {
+                topic: "/pitwall/truth".into(),
+                schema_name: "pitwall.truth".into(),
+                schema: None,
+                messages: vec![ExtraMessage {
+                    t: 0.0,
+                    data: serde_json::json!({"vx": 1.0, "note": "ignored"}),
+                }],
+            }],
+            ..Default::default()
+        }
+    }
+
+    fn header() -> Header {
+        let mut h = Header::new("pitwall.log", 1);
+        h.created_utc = "2024-01-01T00:00:00Z".into();
+        h
+    }
+
+    #[test]
+    fn mcap_json_round_trips_bit_for_bit_and_is_deterministic() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a.mcap"), dir.path().join("b.mcap"));
+        let log = sample_log(1000);
+        write_log(&a, &log, &header()).unwrap();
+        write_log(&b, &log, &header()).unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+        let back = read_mcap(&a, &McapOptions::default()).unwrap();
+        assert!(back.warnings.is_empty(), "{:?}", back.warnings);
+        assert_eq!(back.log.state, log.state);
+        assert_eq!(back.log.control, log.control);
+        let h: Header = serde_json::from_str(back.pitwall_header.as_deref().unwrap()).unwrap();
+        assert_eq!(h, header());
+        // Only the files pitwall writes: no temporary left over.
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 2);
+    }
+
+    #[test]
+    fn csv_and_parquet_hold_control_on_state_times() {
+        let dir = tempfile::tempdir().unwrap();
+        let log = sample_log(200);
+        for name in ["a.csv", "a.parquet"] {
+            let p = dir.path().join(name);
+            write_log(&p, &log, &header()).unwrap();
+            let back = read_log(&p, &ReadOptions::default()).unwrap();
+            assert_eq!(back.log.state.len(), 200, "{name}");
+            for (k, (s, c)) in back.log.state.iter().zip(&back.log.control).enumerate() {
+                assert_eq!(*s, log.state[k], "{name} row {k}");
+                // The last command issued at or before the state sample (compared as floats:
+                // 3 * 0.05 > 15 * 0.01 in binary).
+                let held = log.control.iter().rev().find(|c| c.t <= s.t).unwrap();
+                assert_eq!((c.steer, c.accel_cmd, c.pedal), (held.steer, held.accel_cmd, held.pedal), "{name} row {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn ros2_bag_round_trips_to_f32_for_control() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("bag.mcap");
+        let mut log = sample_log(300);
+        log.state.iter_mut().for_each(|s| {
+            s.ax = None;
+            s.ay = None;
+        });
+        write_ros2_mcap(&p, &log, &header(), "/odom", "/cmd").unwrap();
+        let back = read_mcap(&p, &McapOptions::default()).unwrap();
+        for (s, r) in log.state.iter().zip(&back.log.state) {
+            // 1e-9 s: stamps are whole nanoseconds; psi through a quaternion: a few ulps
+            // of pi (|psi| < 3 here, so no wrap).
+            assert!((s.t - r.t).abs() < 1e-9);
+            assert!((s.psi - r.psi).abs() < 1e-14, "{} {}", s.psi, r.psi);
+            assert_eq!((s.x, s.y, s.vx, s.vy, s.yaw_rate), (r.x, r.y, r.vx, r.vy, r.yaw_rate));
+        }
+        for (c, r) in log.control.iter().zip(&back.log.control) {
+            assert_eq!((r.steer, r.accel_cmd), (c.steer as f32 as f64, c.accel_cmd as f32 as f64));
+        }
+    }
+
+    #[test]
+    fn truncated_file_keeps_the_complete_chunks_and_says_where() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.mcap");
+        let log = sample_log(30_000); // several chunks
+        write_log(&p, &log, &header()).unwrap();
+        let bytes = std::fs::read(&p).unwrap();
+        let cut = &bytes[..bytes.len() * 2 / 3];
+        let out = read_mcap_bytes(Path::new("cut.mcap"), cut, &McapOptions::default()).unwrap();
+        let n = out.log.state.len();
+        assert!(n > 1000 && n < 30_000, "{n}");
+        assert_eq!(out.log.state[..], log.state[..n]);
+        let w = out.warnings.join("\n");
+        assert!(w.contains("cut.mcap: file truncated") && w.contains(&format!("of {}", cut.len())), "{w}");
+        // Cut inside the very first record: nothing readable is an error naming the file.
+        let e = read_mcap_bytes(Path::new("cut.mcap"), &bytes[..30], &McapOptions::default()).unwrap_err();
+        assert!(e.to_string().contains("cut.mcap"), "{e}");
+    }
+
+    #[test]
+    fn a_chunk_with_a_bad_crc_is_an_error_or_skipped_on_request() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.mcap");
+        write_log(&p, &sample_log(30_000), &header()).unwrap();
+        let mut bytes = std::fs::read(&p).unwrap();
+        // Flip a byte in the middle of the file (inside a chunk's compressed data).
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0x55;
+        let e = read_mcap_bytes(Path::new("bad.mcap"), &bytes, &McapOptions::default()).unwrap_err();
+        assert!(matches!(e, LogError::BadChunkCrc { .. }), "{e}");
+        assert!(e.to_string().contains("--skip-bad-chunks"), "{e}");
+        let opts = McapOptions {
+            skip_bad_chunks: true,
+            ..Default::default()
+        };
+        let out = read_mcap_bytes(Path::new("bad.mcap"), &bytes, &opts).unwrap();
+        assert!(out.warnings.iter().any(|w| w.contains("skipped the corrupt chunk")), "{:?}", out.warnings);
+        assert!(out.log.state.len() < 30_000 && out.log.state.len() > 20_000);
+    }
+
+    #[test]
+    fn missing_channel_names_the_topics_found() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.mcap");
+        write_log(&p, &sample_log(10), &header()).unwrap();
+        let opts = McapOptions {
+            control_topic: Some("/ctrl".into()),
+            ..Default::default()
+        };
+        let e = read_mcap(&p, &opts).unwrap_err();
+        let m = e.to_string();
+        assert!(m.contains("/ctrl") && m.contains("/vehicle/control [pitwall.vehicle.control, json]"), "{m}");
+    }
+
+    #[test]
+    fn writer_refuses_what_the_reader_would_refuse() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.mcap");
+        let mut log = sample_log(10);
+        log.state[3].vx = f64::NAN;
+        assert!(matches!(write_log(&p, &log, &header()), Err(LogError::NonFinite { .. })));
+        assert!(!p.exists());
+        let e = write_log(&dir.path().join("a.txt"), &sample_log(10), &header()).unwrap_err();
+        assert!(matches!(e, LogError::UnknownFormat { .. }), "{e}");
+    }
+}
