@@ -21,12 +21,18 @@ struct Cli {
 enum Command {
     /// Print version and build information.
     Info(cli::info::Args),
+    /// Turn recorded logs (MCAP, ROS 2 bags, CSV, Parquet) into a lap table.
+    Ingest(cli::ingest::Args),
+    /// Run a SQL query over lap tables.
+    Query(cli::query::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(a) => cli::info::run(a),
+        Command::Ingest(a) => cli::ingest::run(a),
+        Command::Query(a) => cli::query::run(a),
     };
     cli::finish(result)
 }

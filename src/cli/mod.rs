@@ -1,6 +1,8 @@
 //! Subcommand glue: one file per subcommand, each with `Args` and `run`.
 
 pub mod info;
+pub mod ingest;
+pub mod query;
 
 use std::process::ExitCode;
 

@@ -41,22 +41,52 @@ pub struct Projection {
     pub psi_track: f64,
 }
 
-/// What ingest needs from a track: implemented by `track::Track`, and by analytic tracks in
-/// tests (a circle has known lap times).
+/// What ingest needs from a track: implemented by [`crate::track::Track`], and by analytic
+/// tracks in tests (a circle has known lap times).
 pub trait TrackGeometry {
     /// Centre-line length L (m).
     fn length_m(&self) -> f64;
-    /// Global projection (nearest point on the whole track).
-    fn project(&self, x: f64, y: f64) -> Projection;
-    /// Projection searched within `window_m` of `s_guess` (follows progress through
-    /// crossovers such as Suzuka's bridge).
-    fn project_near(&self, x: f64, y: f64, s_guess: f64, window_m: f64) -> Projection;
+    /// Projects a trajectory, following the car's progress (crossovers such as Suzuka's
+    /// bridge must not capture it). Returns one projection per point and the number of times
+    /// the follower had to re-acquire the car globally.
+    fn project_path(&self, x: &[f64], y: &[f64]) -> (Vec<Projection>, usize);
     /// Curvature at `s` (1/m), positive for left turns.
     fn curvature(&self, s: f64) -> f64;
     /// Road grade at `s` (rad), 0 without elevation.
     fn grade_rad(&self, s: f64) -> f64;
     /// Bank angle at `s` (rad), 0 without banking.
     fn bank_rad(&self, s: f64) -> f64;
+}
+
+impl TrackGeometry for crate::track::Track {
+    fn length_m(&self) -> f64 {
+        crate::track::Track::length_m(self)
+    }
+    fn project_path(&self, x: &[f64], y: &[f64]) -> (Vec<Projection>, usize) {
+        let mut p = self.projector();
+        let out = x
+            .iter()
+            .zip(y)
+            .map(|(&x, &y)| {
+                let f = p.project(x, y);
+                Projection {
+                    s: f.s,
+                    e_y: f.e_y,
+                    psi_track: f.psi_track,
+                }
+            })
+            .collect();
+        (out, p.jumps)
+    }
+    fn curvature(&self, s: f64) -> f64 {
+        crate::track::Track::curvature(self, s)
+    }
+    fn grade_rad(&self, s: f64) -> f64 {
+        crate::track::Track::grade_rad(self, s)
+    }
+    fn bank_rad(&self, s: f64) -> f64 {
+        crate::track::Track::bank_rad(self, s)
+    }
 }
 
 /// Settings of the processing steps.
@@ -397,38 +427,29 @@ pub struct FrenetColumns {
     pub bank_rad: Vec<f64>,
 }
 
-/// Projects the samples onto the track, following progress: the first sample globally, the
-/// rest near the previous `s` advanced by the distance driven. Fails when the car is far
-/// from the track for most of the log (wrong track or frame).
+/// Projects the samples onto the track, following progress (see
+/// [`TrackGeometry::project_path`]), and unwraps the progress. Fails when the car is far
+/// from the track for most of the log (wrong track or frame). Returns the columns and the
+/// number of global re-acquisitions.
 pub fn frenet_project<T: TrackGeometry + ?Sized>(
     path: &Path,
     track: &T,
     sig: &Signals,
     max_median_e_y_m: f64,
-) -> Result<FrenetColumns, LogError> {
-    let n = sig.t.len();
+) -> Result<(FrenetColumns, usize), LogError> {
     let l = track.length_m();
+    let (proj, jumps) = track.project_path(&sig.x, &sig.y);
     let mut f = FrenetColumns::default();
-    let mut prev: Option<Projection> = None;
-    for k in 0..n {
-        let p = match prev {
-            None => track.project(sig.x[k], sig.y[k]),
-            Some(p) => {
-                let step = (sig.x[k] - sig.x[k - 1]).hypot(sig.y[k] - sig.y[k - 1]);
-                // The window covers the step plus slack for centre-line vs race-line length.
-                let window = 20.0 + 2.0 * step;
-                track.project_near(sig.x[k], sig.y[k], (p.s + step).rem_euclid(l), window)
-            }
-        };
-        let s_total = match (prev, f.s_total.last()) {
-            (Some(q), Some(&st)) => {
-                let mut ds = (p.s - q.s).rem_euclid(l);
+    for (k, p) in proj.iter().enumerate() {
+        let s_total = match f.s_total.last() {
+            Some(&st) => {
+                let mut ds = (p.s - proj[k - 1].s).rem_euclid(l);
                 if ds >= 0.5 * l {
                     ds -= l;
                 }
                 st + ds
             }
-            _ => p.s,
+            None => p.s,
         };
         f.s.push(p.s);
         f.s_total.push(s_total);
@@ -437,7 +458,6 @@ pub fn frenet_project<T: TrackGeometry + ?Sized>(
         f.kappa.push(track.curvature(p.s));
         f.grade_rad.push(track.grade_rad(p.s));
         f.bank_rad.push(track.bank_rad(p.s));
-        prev = Some(p);
     }
     let mut abs: Vec<f64> = f.e_y.iter().map(|e| e.abs()).collect();
     abs.sort_by(f64::total_cmp);
@@ -448,7 +468,7 @@ pub fn frenet_project<T: TrackGeometry + ?Sized>(
             median_abs_e_y_m: median,
         });
     }
-    Ok(f)
+    Ok((f, jumps))
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -752,7 +772,13 @@ pub fn process_log<T: TrackGeometry + ?Sized>(
     unwrap_heading(&mut sig.psi);
 
     // 4. Frenet projection
-    let fr = frenet_project(path, track, &sig, cfg.max_median_e_y_m)?;
+    let (fr, jumps) = frenet_project(path, track, &sig, cfg.max_median_e_y_m)?;
+    if jumps > 0 {
+        warnings.push(format!(
+            "{name}: the projection lost the car {jumps} times and searched the whole track again \
+             (gaps in the log, or the car far off the centre line)"
+        ));
+    }
 
     // 5. laps
     let laps = segment_laps(&sig.t, &fr.s_total, track.length_m(), cfg.start_tolerance_m);
@@ -888,16 +914,20 @@ pub(crate) mod tests {
         fn length_m(&self) -> f64 {
             TAU * self.r
         }
-        fn project(&self, x: f64, y: f64) -> Projection {
-            let th = y.atan2(x).rem_euclid(TAU);
-            Projection {
-                s: (th * self.r).rem_euclid(self.length_m()),
-                e_y: self.r - x.hypot(y),
-                psi_track: wrap_pi(th + 0.5 * PI),
-            }
-        }
-        fn project_near(&self, x: f64, y: f64, _s: f64, _w: f64) -> Projection {
-            self.project(x, y)
+        fn project_path(&self, x: &[f64], y: &[f64]) -> (Vec<Projection>, usize) {
+            let p = x
+                .iter()
+                .zip(y)
+                .map(|(&x, &y)| {
+                    let th = y.atan2(x).rem_euclid(TAU);
+                    Projection {
+                        s: (th * self.r).rem_euclid(self.length_m()),
+                        e_y: self.r - x.hypot(y),
+                        psi_track: wrap_pi(th + 0.5 * PI),
+                    }
+                })
+                .collect();
+            (p, 0)
         }
         fn curvature(&self, _s: f64) -> f64 {
             1.0 / self.r
