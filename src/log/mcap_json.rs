@@ -4,7 +4,7 @@
 //!
 //! The file is read record by record through a buffered reader, so memory scales with the
 //! largest record (one chunk), not with the file. Each chunk is decompressed and checked
-//! against its CRC by the `mcap` crate's [`mcap::read::ChunkReader`]; samples decoded from a
+//! against its CRC by the `mcap` crate's sans-io [`LinearReader`] (before any record is yielded); samples decoded from a
 //! chunk are committed only when the chunk checks out, so a corrupt chunk is either an error
 //! naming its byte offset or, with `skip_bad_chunks`, a warning. A file cut short (a recorder
 //! killed mid-write) keeps every complete record before the cut and says where it stopped.
@@ -20,6 +20,7 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use mcap::records::{Record, op};
+use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::LogError;
 use super::raw::{ControlSample, RawLog, StateSample};
@@ -351,7 +352,7 @@ impl<'o> McapDecoder<'o> {
     }
 
     fn handle_chunk(&mut self, offset: u64, body: &[u8]) -> Result<(), LogError> {
-        let Record::Chunk { header, data } =
+        let Record::Chunk { header, .. } =
             mcap::parse_record(op::CHUNK, body).map_err(|e| self.mcap_err(offset, format!("bad chunk record: {e}")))?
         else {
             unreachable!("parse_record(CHUNK) returns a chunk");
@@ -367,25 +368,57 @@ impl<'o> McapDecoder<'o> {
             .map(|(&id, c)| (id, c.state.len(), c.control.len(), c.count))
             .collect();
         let (messages_before, last_before) = (self.messages, self.last_log_time);
-        let result = (|| -> Result<(), ChunkFailure> {
-            let reader = mcap::read::ChunkReader::new(header, &data).map_err(|e| ChunkFailure::Corrupt(e.to_string()))?;
-            for record in reader {
-                match record {
-                    Ok(Record::Message { header, data }) => self
-                        .handle_message(header.channel_id, header.log_time, &data)
-                        .map_err(ChunkFailure::Decode)?,
-                    Ok(r @ (Record::Schema { .. } | Record::Channel(_) | Record::Metadata(_))) => {
-                        self.handle_meta(offset, r).map_err(ChunkFailure::Decode)?
+        // A sans-io reader over this one chunk record: it decompresses, checks the CRC before
+        // yielding anything (prevalidate), and refuses inner records longer than the chunk,
+        // so a corrupt length field cannot ask for a huge allocation.
+        let limit = header.uncompressed_size.max(header.compressed_size) as usize + 64;
+        let mut lr = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_skip_start_magic(true)
+                .with_skip_end_magic(true)
+                .with_prevalidate_chunk_crcs(true)
+                .with_record_length_limit(limit),
+        );
+        let mut head = [0u8; 9];
+        head[0] = op::CHUNK;
+        head[1..].copy_from_slice(&(body.len() as u64).to_le_bytes());
+        let mut sources: [&[u8]; 2] = [&head, body];
+        let mut failure: Option<ChunkFailure> = None;
+        while let Some(ev) = lr.next_event() {
+            match ev {
+                Ok(LinearReadEvent::ReadRequest(need)) => {
+                    let src = if sources[0].is_empty() { &mut sources[1] } else { &mut sources[0] };
+                    let k = need.min(src.len());
+                    lr.insert(k).copy_from_slice(&src[..k]);
+                    lr.notify_read(k);
+                    *src = &src[k..];
+                }
+                Ok(LinearReadEvent::Record { opcode, data }) => {
+                    let r = match opcode {
+                        op::MESSAGE => match split_message(data) {
+                            Some((ch, t, d)) => self.handle_message(ch, t, d),
+                            None => Err(self.mcap_err(offset, "message record shorter than its header")),
+                        },
+                        op::SCHEMA | op::CHANNEL | op::METADATA => match mcap::parse_record(opcode, data) {
+                            Ok(rec) => self.handle_meta(offset, rec),
+                            Err(e) => Err(self.mcap_err(offset, format!("bad record in chunk: {e}"))),
+                        },
+                        _ => Ok(()),
+                    };
+                    if let Err(e) = r {
+                        failure = Some(ChunkFailure::Decode(e));
+                        break;
                     }
-                    Ok(_) => {}
-                    Err(e) => return Err(ChunkFailure::Corrupt(e.to_string())),
+                }
+                Err(e) => {
+                    failure = Some(ChunkFailure::Corrupt(e.to_string()));
+                    break;
                 }
             }
-            Ok(())
-        })();
-        match result {
-            Ok(()) => Ok(()),
-            Err(failure) => {
+        }
+        match failure {
+            None => Ok(()),
+            Some(failure) => {
                 for (id, ns, nc, count) in mark {
                     if let Some(c) = self.channels.get_mut(&id) {
                         c.state.truncate(ns);
@@ -396,14 +429,9 @@ impl<'o> McapDecoder<'o> {
                 self.messages = messages_before;
                 self.last_log_time = last_before;
                 match failure {
-                    // A message that decodes to garbage inside a chunk whose CRC is fine is a
-                    // writer bug, not corruption: report it as such. A failed CRC explains a
-                    // bad message, so CRC failures win (they are only seen at the chunk end,
-                    // hence the re-check below).
-                    ChunkFailure::Decode(e) => match chunk_crc_problem(body) {
-                        Some(m) => self.bad_chunk(offset, m, start_s, end_s),
-                        None => Err(e),
-                    },
+                    // The CRC was checked before any record was yielded, so a message that
+                    // does not decode is the writer's doing, not corruption.
+                    ChunkFailure::Decode(e) => Err(e),
                     ChunkFailure::Corrupt(m) => self.bad_chunk(offset, m, start_s, end_s),
                 }
             }
@@ -511,20 +539,6 @@ impl<'o> McapDecoder<'o> {
 enum ChunkFailure {
     Corrupt(String),
     Decode(LogError),
-}
-
-/// Re-checks a chunk's CRC by decompressing it without decoding messages.
-fn chunk_crc_problem(body: &[u8]) -> Option<String> {
-    let Ok(Record::Chunk { header, data }) = mcap::parse_record(op::CHUNK, body) else {
-        return Some("unparsable chunk".into());
-    };
-    let reader = mcap::read::ChunkReader::new(header, &data).ok()?;
-    for r in reader {
-        if let Err(e) = r {
-            return Some(e.to_string());
-        }
-    }
-    None
 }
 
 /// Chooses the channel for one stream: the requested topic, else a default topic, else the
