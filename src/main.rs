@@ -25,6 +25,8 @@ enum Command {
     Ingest(cli::ingest::Args),
     /// Run a SQL query over lap tables.
     Query(cli::query::Args),
+    /// Simulate and record laps of the high-fidelity plant with the baseline driver.
+    Sim(cli::sim::Args),
 }
 
 fn main() -> ExitCode {
@@ -33,6 +35,7 @@ fn main() -> ExitCode {
         Command::Info(a) => cli::info::run(a),
         Command::Ingest(a) => cli::ingest::run(a),
         Command::Query(a) => cli::query::run(a),
+        Command::Sim(a) => cli::sim::run(a),
     };
     cli::finish(result)
 }

@@ -3,6 +3,7 @@
 pub mod info;
 pub mod ingest;
 pub mod query;
+pub mod sim;
 
 use std::process::ExitCode;
 

@@ -60,10 +60,9 @@ impl Actuators {
     pub fn new(effects: &EffectsConfig, vehicle: &VehicleParams, seed: u64) -> Self {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         rng.set_stream(LATENCY_STREAM);
-        let rate = effects.steering_rate_limit.map(|r| {
-            r.rate_max
-                .unwrap_or(vehicle.limits.steer_rate_max_rad_s)
-        });
+        let rate = effects
+            .steering_rate_limit
+            .map(|r| r.rate_max.unwrap_or(vehicle.limits.steer_rate_max_rad_s));
         Self {
             steer_events: VecDeque::new(),
             accel_events: VecDeque::new(),
@@ -113,7 +112,8 @@ impl Actuators {
         let t_net = (t_s + lat).max(self.last_net_s);
         self.last_net_s = t_net;
         self.accel_events.push_back((t_net, cmd.accel_m_s2));
-        self.steer_events.push_back((t_net + self.delay_s, cmd.steer_rad));
+        self.steer_events
+            .push_back((t_net + self.delay_s, cmd.steer_rad));
     }
 
     /// Latency drawn for the last command issued (s).
@@ -187,7 +187,13 @@ mod tests {
     fn without_effects_the_command_acts_at_once() {
         let v = VehicleParams::builtin_default();
         let mut a = Actuators::new(&EffectsConfig::off(), &v, 1);
-        a.issue(0.0, Command { steer_rad: 0.1, accel_m_s2: 2.0 });
+        a.issue(
+            0.0,
+            Command {
+                steer_rad: 0.1,
+                accel_m_s2: 2.0,
+            },
+        );
         a.update(0.0, 0.002);
         assert_eq!(a.road_wheel_rad(), 0.1);
         assert_eq!(a.accel_m_s2(), 2.0);
@@ -198,9 +204,18 @@ mod tests {
         let v = VehicleParams::builtin_default();
         let dt = 0.002;
         let mut fx = EffectsConfig::off();
-        fx.steering_lag = Some(SteeringLag { tau_steer: 0.05, delay: 0.02 });
+        fx.steering_lag = Some(SteeringLag {
+            tau_steer: 0.05,
+            delay: 0.02,
+        });
         let mut a = Actuators::new(&fx, &v, 1);
-        a.issue(0.0, Command { steer_rad: 0.1, accel_m_s2: 0.0 });
+        a.issue(
+            0.0,
+            Command {
+                steer_rad: 0.1,
+                accel_m_s2: 0.0,
+            },
+        );
         let d = run(&mut a, 200, dt);
         // Nothing before the delay (10 steps of 2 ms), then 1 - exp(-t/tau), averaged over
         // each step: step 34 runs from 24 to 25 steps after the command reached the rack.
@@ -208,12 +223,24 @@ mod tests {
         let e = |n: f64| (-(n * dt) / 0.05f64).exp();
         let exact_mean = 0.1 * (1.0 - 0.5 * (e(24.0) + e(25.0)));
         // 1e-12: the same closed form, evaluated by a different sequence of operations.
-        assert!((d[34] - exact_mean).abs() < 1e-12, "{} vs {exact_mean}", d[34]);
+        assert!(
+            (d[34] - exact_mean).abs() < 1e-12,
+            "{} vs {exact_mean}",
+            d[34]
+        );
 
         fx.steering_lag = None;
-        fx.steering_rate_limit = Some(SteeringRateLimit { rate_max: Some(1.0) });
+        fx.steering_rate_limit = Some(SteeringRateLimit {
+            rate_max: Some(1.0),
+        });
         let mut a = Actuators::new(&fx, &v, 1);
-        a.issue(0.0, Command { steer_rad: 0.5, accel_m_s2: 0.0 });
+        a.issue(
+            0.0,
+            Command {
+                steer_rad: 0.5,
+                accel_m_s2: 0.0,
+            },
+        );
         let d = run(&mut a, 400, dt);
         // 1 rad/s: the rack ramps 2 mrad per step up to the 0.35 rad lock.
         assert!((d[0] - 0.001).abs() < 1e-12);
@@ -225,7 +252,10 @@ mod tests {
     fn latency_is_fixed_plus_exponential_and_keeps_order() {
         let v = VehicleParams::builtin_default();
         let mut fx = EffectsConfig::off();
-        fx.control_latency = Some(ControlLatency { latency: 0.03, jitter: 0.015 });
+        fx.control_latency = Some(ControlLatency {
+            latency: 0.03,
+            jitter: 0.015,
+        });
         let mut a = Actuators::new(&fx, &v, 7);
         let n = 20_000;
         let mut sum = 0.0;

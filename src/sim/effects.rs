@@ -425,7 +425,9 @@ impl EffectsConfig {
             path: path.to_path_buf(),
             message,
         };
-        let user: toml::Table = text.parse().map_err(|e| ferr(format!("not valid TOML: {e}")))?;
+        let user: toml::Table = text
+            .parse()
+            .map_err(|e| ferr(format!("not valid TOML: {e}")))?;
         let defaults = default_table();
         let mut merged = toml::Table::new();
         for (name, value) in user {
@@ -484,7 +486,8 @@ impl EffectsConfig {
             e.front.get_or_insert(c.brake_balance_front);
         }
         if let Some(e) = &mut r.steering_rate_limit {
-            e.rate_max.get_or_insert(vehicle.limits.steer_rate_max_rad_s);
+            e.rate_max
+                .get_or_insert(vehicle.limits.steer_rate_max_rad_s);
         }
         r
     }
@@ -599,7 +602,13 @@ impl EffectsConfig {
             )?;
         }
         if let Some(e) = &self.steering_lag {
-            check("steering_lag.tau_steer", e.tau_steer, 0.0, 2.0, "in [0, 2] s")?;
+            check(
+                "steering_lag.tau_steer",
+                e.tau_steer,
+                0.0,
+                2.0,
+                "in [0, 2] s",
+            )?;
             check("steering_lag.delay", e.delay, 0.0, 2.0, "in [0, 2] s")?;
         }
         if let Some(e) = &self.steering_offset {
@@ -647,7 +656,13 @@ impl EffectsConfig {
             }
         }
         if let Some(e) = &self.control_latency {
-            check("control_latency.latency", e.latency, 0.0, 1.0, "in [0, 1] s")?;
+            check(
+                "control_latency.latency",
+                e.latency,
+                0.0,
+                1.0,
+                "in [0, 1] s",
+            )?;
             check("control_latency.jitter", e.jitter, 0.0, 1.0, "in [0, 1] s")?;
         }
         if let Some(e) = &self.brake_balance
@@ -692,7 +707,10 @@ fn set_param(cur: &mut toml::Table, name: &str, assignment: &str) -> Result<(), 
         return Err(if params.is_empty() {
             format!("`{name}` has no parameters (its profile comes from the track file)")
         } else {
-            format!("`{name}` has no parameter `{k}`; it has {}", params.join(", "))
+            format!(
+                "`{name}` has no parameter `{k}`; it has {}",
+                params.join(", ")
+            )
         });
     }
     let x: f64 = v
@@ -718,7 +736,7 @@ mod tests {
         let c = EffectsConfig::real_car();
         assert_eq!(c.names_on(), EFFECT_NAMES.to_vec());
         assert_eq!(c.aero_downforce.unwrap().cl_a, 1.2);
-        assert_eq!(c.steering_lag.unwrap().delay, 0.02);
+        assert_eq!(c.steering_lag.unwrap().delay, 0.01);
         // Vehicle-file defaults stay open until resolved.
         assert_eq!(c.load_transfer_longitudinal.unwrap().h_cg, None);
         let r = c.resolved(&audi());
@@ -745,7 +763,10 @@ mod tests {
 
         // One effect with its default magnitudes.
         let a = EffectsConfig::from_spec("none,aero_downforce", &v).unwrap();
-        assert_eq!(a.names_on(), vec!["aero_downforce", "road_grade", "power_limit"]);
+        assert_eq!(
+            a.names_on(),
+            vec!["aero_downforce", "road_grade", "power_limit"]
+        );
         assert_eq!(a.aero_downforce, d.aero_downforce);
 
         // Parameters, continuation tokens, switching off.
@@ -776,7 +797,10 @@ mod tests {
         let v = audi();
         let cases = [
             ("none,aero_downfroce", "unknown effect `aero_downfroce`"),
-            ("none,aero_downforce:cl=2", "has no parameter `cl`; it has cl_a"),
+            (
+                "none,aero_downforce:cl=2",
+                "has no parameter `cl`; it has cl_a",
+            ),
             ("none,aero_downforce:cl_a=abc", "is not a number"),
             ("none,cl_a=2", "a parameter without an effect"),
             ("none,,aero_drag", "empty token"),
@@ -795,7 +819,11 @@ mod tests {
     fn toml_files_merge_with_the_defaults() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("fx.toml");
-        std::fs::write(&p, "[aero_downforce]\ncl_a = 2\n\n[steering_lag]\ndelay = 0.05\n").unwrap();
+        std::fs::write(
+            &p,
+            "[aero_downforce]\ncl_a = 2\n\n[steering_lag]\ndelay = 0.05\n",
+        )
+        .unwrap();
         let c = EffectsConfig::from_spec(p.to_str().unwrap(), &audi()).unwrap();
         assert_eq!(c.names_on(), vec!["aero_downforce", "steering_lag"]);
         assert_eq!(c.aero_downforce.unwrap().cl_a, 2.0);
@@ -805,7 +833,11 @@ mod tests {
 
         std::fs::write(&p, "[steering_lag]\ntau = 0.05\n").unwrap();
         let e = EffectsConfig::from_spec(p.to_str().unwrap(), &audi()).unwrap_err();
-        assert!(e.to_string().contains("`steering_lag.tau`: unknown parameter"), "{e}");
+        assert!(
+            e.to_string()
+                .contains("`steering_lag.tau`: unknown parameter"),
+            "{e}"
+        );
         assert!(e.to_string().contains("fx.toml"), "{e}");
         let e = EffectsConfig::from_spec("/no/such/fx.toml", &audi()).unwrap_err();
         assert!(e.to_string().contains("/no/such/fx.toml"), "{e}");

@@ -53,11 +53,11 @@
 //! pitch angles themselves, camber, Ackermann geometry, aligning moments, the `cos theta`
 //! foreshortening of the plan-view position on slopes (< 0.2 % on the built-in track).
 
+use super::SimError;
 use super::actuators::{Actuators, Command};
 use super::effects::EffectsConfig;
 use super::sensors::{Measurement, Sensors};
 use super::tire::{MagicFormula, combine};
-use super::SimError;
 use crate::track::{Frenet, Projector, Track};
 use crate::vehicle::{G_M_S2, VehicleParams};
 
@@ -181,7 +181,9 @@ impl TwoTrack {
             tire: [tire(&vehicle.tire.front), tire(&vehicle.tire.rear)],
             fz0_wheel: [0.5 * fzf, 0.5 * fzr],
             cxw: e.aero_drag.map_or(vehicle.aero.cxw_kg_per_m, |a| a.cxw),
-            rx: e.rolling_resistance.map_or(vehicle.resistance.rx_n, |a| a.rx),
+            rx: e
+                .rolling_resistance
+                .map_or(vehicle.resistance.rx_n, |a| a.rx),
             rho: vehicle.aero.rho_kg_m3,
             downforce: e.aero_downforce.map(|a| (a.cl_a, a.aero_balance_front)),
             long_transfer: e
@@ -207,6 +209,11 @@ impl TwoTrack {
     /// Mass (kg).
     pub fn mass_kg(&self) -> f64 {
         self.m
+    }
+
+    /// Half the track width of the wheel positions (m).
+    pub fn half_track_m(&self) -> f64 {
+        self.half_track
     }
 
     /// Relaxation length in use (m), if any.
@@ -388,7 +395,7 @@ impl TwoTrack {
 }
 
 /// The true state of the car at one instant, with the inputs acting from then on.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Truth {
     /// Time (s).
     pub t_s: f64,
@@ -462,8 +469,7 @@ impl<'a> Plant<'a> {
             return Err(SimError::InvalidConfig {
                 field: "plant rate (--plant-rate-hz)".into(),
                 value: config.rate_hz,
-                need: "at least 500 Hz (RK4 resolves the fastest chassis modes from there)"
-                    .into(),
+                need: "at least 500 Hz (RK4 resolves the fastest chassis modes from there)".into(),
             });
         }
         let effects = effects.resolved(vehicle);
@@ -635,7 +641,7 @@ impl<'a> Plant<'a> {
             t_s: self.time_s(),
             x_m: n[0],
             y_m: n[1],
-            psi_rad: crate::track::wrap_angle(n[2]),
+            psi_rad: super::wrap_angle(n[2]),
             vx_m_s: n[3],
             vy_m_s: n[4],
             yaw_rate_rad_s: n[5],

@@ -62,7 +62,9 @@ impl Sensors {
         let Some(n) = self.noise else {
             return clean;
         };
-        let sd = [n.pos, n.pos, n.psi, n.vel, n.vel, n.yaw_rate, n.accel, n.accel];
+        let sd = [
+            n.pos, n.pos, n.psi, n.vel, n.vel, n.yaw_rate, n.accel, n.accel,
+        ];
         let mut out = clean;
         for (o, s) in out.iter_mut().zip(sd) {
             let z: f64 = self.rng.sample(StandardNormal);
@@ -92,14 +94,23 @@ mod tests {
                 sq[i] += o[i] * o[i];
             }
         }
-        let want = [n.pos, n.pos, n.psi, n.vel, n.vel, n.yaw_rate, n.accel, n.accel];
+        let want = [
+            n.pos, n.pos, n.psi, n.vel, n.vel, n.yaw_rate, n.accel, n.accel,
+        ];
         for i in 0..8 {
             let sd = (sq[i] / k as f64).sqrt();
             // The sample standard deviation of 20 000 normals has a relative standard error of
             // 1/sqrt(2 * 20000) = 0.5 %; 2.5 % is 5 standard errors.
-            assert!((sd / want[i] - 1.0).abs() < 0.025, "signal {i}: {sd} vs {}", want[i]);
+            assert!(
+                (sd / want[i] - 1.0).abs() < 0.025,
+                "signal {i}: {sd} vs {}",
+                want[i]
+            );
             // The mean's standard error is sd / sqrt(20000) = 0.7 % of sd; 5 of them.
-            assert!((sum[i] / k as f64).abs() < 0.035 * want[i], "signal {i} mean");
+            assert!(
+                (sum[i] / k as f64).abs() < 0.035 * want[i],
+                "signal {i} mean"
+            );
         }
         let mut quiet = Sensors::new(&EffectsConfig::off(), 3);
         assert_eq!(quiet.corrupt([1.0; 8]), [1.0; 8]);

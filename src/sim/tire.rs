@@ -70,7 +70,12 @@ pub struct WheelForce {
 /// `ellipse_exponent = None` (no combined slip): the demand is delivered as asked and the
 /// lateral force is the pure one (the nominal model's assumption).
 #[inline]
-pub fn combine(fx_demand_n: f64, fy0_n: f64, cap_n: f64, ellipse_exponent: Option<f64>) -> WheelForce {
+pub fn combine(
+    fx_demand_n: f64,
+    fy0_n: f64,
+    cap_n: f64,
+    ellipse_exponent: Option<f64>,
+) -> WheelForce {
     let Some(n) = ellipse_exponent else {
         return WheelForce {
             fx_n: fx_demand_n,
