@@ -1,6 +1,9 @@
 //! Subcommand glue: one file per subcommand, each with `Args` and `run`.
 
 pub mod info;
+pub mod ingest;
+pub mod query;
+pub mod sim;
 
 use std::process::ExitCode;
 
