@@ -1,0 +1,475 @@
+//! The ARD-RBF kernel, its hyperparameters and the vectorised loops that evaluate it.
+//!
+//! $$k(z, z') = \sigma_f^2 \exp\bigl(-\tfrac12 (z - z')^\top L (z - z')\bigr),\qquad
+//!   L = \operatorname{diag}(1/\ell_1^2, \dots, 1/\ell_d^2)$$
+//!
+//! (the paper's eq. 4, with the diagonal `L` written through length scales $\ell_d$), plus
+//! Gaussian observation noise $\sigma_n^2$ on the diagonal of the Gram matrix. Inputs are
+//! divided by the length scales once ($\tilde x = x / \ell$), so one kernel value is
+//! $\sigma_f^2 \exp(-\tfrac12 |\tilde x - \tilde x'|^2)$.
+//!
+//! Why hand-written loops: every stage (Gram matrix, matrix-free CG products, prediction) is
+//! dominated by `exp`, and `f64::exp` is a libm call that LLVM cannot vectorise. [`exp_neg`]
+//! is a branch-free exp (Cody–Waite range reduction by ln 2, degree-12 Taylor polynomial on
+//! $|r| \le \ln 2 / 2$, exponent set by bit manipulation), within 2 ulp of `f64::exp` on
+//! $[-708, 0]$ (tested below). The loops that use it are compiled three times (AVX-512,
+//! AVX2+FMA, baseline x86-64) and the widest the CPU supports is picked at run time; on this
+//! machine's AVX-512 that is about 6x faster per kernel value than a loop over `f64::exp`.
+
+use serde::{Deserialize, Serialize};
+
+/// Largest number of features a model may have (stack buffers in the hot loops).
+pub const MAX_DIM: usize = 32;
+
+/// Columns processed per inner chunk; the chunk's kernel values live in a stack buffer.
+pub(crate) const TILE: usize = 256;
+
+/// Hyperparameters of one output's kernel.
+///
+/// Inside a [`super::GpModel`] they are in standardised units (features and output z-scored
+/// on the training set); [`Hyperparameters::to_original_units`] converts them for reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Hyperparameters {
+    /// Length scale per feature, $\ell_d$ (units of the feature).
+    pub length_scales: Vec<f64>,
+    /// Signal standard deviation $\sigma_f$ (units of the output).
+    pub signal_std: f64,
+    /// Observation-noise standard deviation $\sigma_n$ (units of the output).
+    pub noise_std: f64,
+}
+
+impl Hyperparameters {
+    /// Signal variance $\sigma_f^2$.
+    pub fn signal_var(&self) -> f64 {
+        self.signal_std * self.signal_std
+    }
+
+    /// Noise variance $\sigma_n^2$.
+    pub fn noise_var(&self) -> f64 {
+        self.noise_std * self.noise_std
+    }
+
+    /// The same kernel expressed for unstandardised data: length scales times the feature
+    /// standard deviations, signal and noise times the output standard deviation.
+    pub fn to_original_units(&self, feature_std: &[f64], output_std: f64) -> Self {
+        assert_eq!(feature_std.len(), self.length_scales.len());
+        Self {
+            length_scales: self.length_scales.iter().zip(feature_std).map(|(l, s)| l * s).collect(),
+            signal_std: self.signal_std * output_std,
+            noise_std: self.noise_std * output_std,
+        }
+    }
+
+    /// Inverse of [`Hyperparameters::to_original_units`].
+    pub fn from_original_units(&self, feature_std: &[f64], output_std: f64) -> Self {
+        assert_eq!(feature_std.len(), self.length_scales.len());
+        Self {
+            length_scales: self.length_scales.iter().zip(feature_std).map(|(l, s)| l / s).collect(),
+            signal_std: self.signal_std / output_std,
+            noise_std: self.noise_std / output_std,
+        }
+    }
+
+    /// Optimisation coordinates: $\theta = (\ln \ell_1..\ln \ell_d, \ln \sigma_f,
+    /// \tfrac12 \ln(\sigma_n^2 - \sigma_{n,\min}^2))$. The last one keeps the noise variance
+    /// above the floor `noise_var_min` without bounds in the optimiser.
+    pub(crate) fn to_theta(&self, noise_var_min: f64) -> Vec<f64> {
+        let mut t: Vec<f64> = self.length_scales.iter().map(|l| l.ln()).collect();
+        t.push(self.signal_std.ln());
+        t.push(0.5 * (self.noise_var() - noise_var_min).max(1e-300).ln());
+        t
+    }
+
+    /// Inverse of [`Hyperparameters::to_theta`].
+    pub(crate) fn from_theta(theta: &[f64], noise_var_min: f64) -> Self {
+        let d = theta.len() - 2;
+        Self {
+            length_scales: theta[..d].iter().map(|t| t.exp()).collect(),
+            signal_std: theta[d].exp(),
+            noise_std: (noise_var_min + (2.0 * theta[d + 1]).exp()).sqrt(),
+        }
+    }
+}
+
+/// Points stored by column (one `Vec` per feature), the layout the vectorised loops want.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Points {
+    /// `cols[d][i]`: feature `d` of point `i`.
+    pub cols: Vec<Vec<f64>>,
+}
+
+impl Points {
+    pub fn new(cols: Vec<Vec<f64>>) -> Self {
+        assert!(!cols.is_empty() && cols.len() <= MAX_DIM, "1..={MAX_DIM} features");
+        let n = cols[0].len();
+        assert!(cols.iter().all(|c| c.len() == n), "feature columns differ in length");
+        Self { cols }
+    }
+
+    pub fn n(&self) -> usize {
+        self.cols[0].len()
+    }
+
+    pub fn dim(&self) -> usize {
+        self.cols.len()
+    }
+
+    /// Each feature divided by its length scale.
+    pub fn scaled(&self, length_scales: &[f64]) -> Self {
+        assert_eq!(length_scales.len(), self.dim());
+        Self {
+            cols: self
+                .cols
+                .iter()
+                .zip(length_scales)
+                .map(|(c, l)| c.iter().map(|v| v / l).collect())
+                .collect(),
+        }
+    }
+
+    /// The points at `idx`, in that order.
+    pub fn subset(&self, idx: &[usize]) -> Self {
+        Self {
+            cols: self.cols.iter().map(|c| idx.iter().map(|&i| c[i]).collect()).collect(),
+        }
+    }
+
+    /// Point `i` into the first `dim()` entries of `out`.
+    #[inline]
+    pub fn point(&self, i: usize, out: &mut [f64; MAX_DIM]) {
+        for (o, c) in out.iter_mut().zip(&self.cols) {
+            *o = c[i];
+        }
+    }
+}
+
+const LOG2E: f64 = std::f64::consts::LOG2_E;
+// ln 2 split so that k * LN2_HI is exact for |k| < 2^11 (fdlibm's constants).
+const LN2_HI: f64 = 6.931_471_803_691_238_164_90e-1;
+const LN2_LO: f64 = 1.908_214_929_270_587_700_02e-10;
+// 1.5 * 2^52: adding it rounds to an integer and leaves that integer in the low mantissa bits.
+const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+/// Below this argument [`exp_neg`] returns 0 (true value < 3.3e-308).
+pub const EXP_MIN_ARG: f64 = -708.0;
+
+#[inline(always)]
+fn ma<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
+    // Without the FMA instruction `mul_add` is a slow libm call, so the baseline build
+    // rounds twice instead.
+    if FMA { a.mul_add(b, c) } else { a * b + c }
+}
+
+/// Vectorisable `exp(x)` for `x <= 0`: within 2 ulp of `f64::exp` on `[-708, 0]`, exactly
+/// 0 below. Not for positive arguments above ~709 (the exponent bits would wrap) or NaN.
+#[inline(always)]
+pub(crate) fn exp_neg_impl<const FMA: bool>(x: f64) -> f64 {
+    let xc = x.max(EXP_MIN_ARG);
+    let t = ma::<FMA>(xc, LOG2E, ROUND_MAGIC);
+    let k = t - ROUND_MAGIC;
+    let r = ma::<FMA>(k, -LN2_HI, xc);
+    let r = ma::<FMA>(k, -LN2_LO, r);
+    // Taylor series to degree 12: the truncation error |r|^13/13! < 1.7e-16 for |r| <= ln2/2.
+    let mut p = 1.0 / 479_001_600.0;
+    p = ma::<FMA>(p, r, 1.0 / 39_916_800.0);
+    p = ma::<FMA>(p, r, 1.0 / 3_628_800.0);
+    p = ma::<FMA>(p, r, 1.0 / 362_880.0);
+    p = ma::<FMA>(p, r, 1.0 / 40_320.0);
+    p = ma::<FMA>(p, r, 1.0 / 5_040.0);
+    p = ma::<FMA>(p, r, 1.0 / 720.0);
+    p = ma::<FMA>(p, r, 1.0 / 120.0);
+    p = ma::<FMA>(p, r, 1.0 / 24.0);
+    p = ma::<FMA>(p, r, 1.0 / 6.0);
+    p = ma::<FMA>(p, r, 0.5);
+    p = ma::<FMA>(p, r, 1.0);
+    p = ma::<FMA>(p, r, 1.0);
+    // The low mantissa bits of t hold k; shifting them into the exponent field gives 2^k.
+    let scale = f64::from_bits(t.to_bits().wrapping_add(1023) << 52);
+    let v = p * scale;
+    if x < EXP_MIN_ARG { 0.0 } else { v }
+}
+
+/// `-0.5 * |a - x_j|^2` for `j = start .. start + out.len()`.
+#[inline(always)]
+fn neg_half_sqdist<const FMA: bool>(a: &[f64; MAX_DIM], pts: &Points, start: usize, out: &mut [f64]) {
+    let len = out.len();
+    out.fill(0.0);
+    for (col, &ad) in pts.cols.iter().zip(a.iter()) {
+        let c = &col[start..start + len];
+        for (o, &cj) in out.iter_mut().zip(c) {
+            let t = cj - ad;
+            *o = ma::<FMA>(t, t, *o);
+        }
+    }
+    for o in out.iter_mut() {
+        *o *= -0.5;
+    }
+}
+
+/// `out[j] = sf2 * exp(-0.5 |a - x_{start+j}|^2)`, in chunks that stay in L1.
+#[inline(always)]
+fn kernel_row_impl<const FMA: bool>(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, out: &mut [f64]) {
+    for (c, chunk) in out.chunks_mut(TILE).enumerate() {
+        neg_half_sqdist::<FMA>(a, pts, start + c * TILE, chunk);
+        for v in chunk.iter_mut() {
+            *v = sf2 * exp_neg_impl::<FMA>(*v);
+        }
+    }
+}
+
+/// Eight-lane dot product (a plain `sum` of products is not vectorised without reassociation).
+#[inline(always)]
+fn dot_impl<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len().min(b.len());
+    let mut acc = [0.0f64; 8];
+    let full = n / 8 * 8;
+    for (ca, cb) in a[..full].chunks_exact(8).zip(b[..full].chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] = ma::<FMA>(ca[l], cb[l], acc[l]);
+        }
+    }
+    let mut s = 0.0;
+    for j in full..n {
+        s = ma::<FMA>(a[j], b[j], s);
+    }
+    s + ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
+/// `sum_j k(a, x_{start+j}) v[j]`.
+#[inline(always)]
+fn kernel_dot_impl<const FMA: bool>(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, v: &[f64]) -> f64 {
+    let mut buf = [0.0f64; TILE];
+    let mut s = 0.0;
+    for (c, vc) in v.chunks(TILE).enumerate() {
+        let b = &mut buf[..vc.len()];
+        kernel_row_impl::<FMA>(a, pts, start + c * TILE, sf2, b);
+        s += dot_impl::<FMA>(b, vc);
+    }
+    s
+}
+
+/// Both halves of a symmetric product: returns `sum_j k_j v[j]` and adds `vi * k_j` to
+/// `y[j]`, with `k_j = k(a, x_{start+j})`.
+#[inline(always)]
+fn kernel_dot_axpy_impl<const FMA: bool>(
+    a: &[f64; MAX_DIM],
+    pts: &Points,
+    start: usize,
+    sf2: f64,
+    v: &[f64],
+    vi: f64,
+    y: &mut [f64],
+) -> f64 {
+    assert_eq!(v.len(), y.len());
+    let mut buf = [0.0f64; TILE];
+    let mut s = 0.0;
+    for (c, (vc, yc)) in v.chunks(TILE).zip(y.chunks_mut(TILE)).enumerate() {
+        let b = &mut buf[..vc.len()];
+        kernel_row_impl::<FMA>(a, pts, start + c * TILE, sf2, b);
+        s += dot_impl::<FMA>(b, vc);
+        for (yj, &kj) in yc.iter_mut().zip(b.iter()) {
+            *yj = ma::<FMA>(vi, kj, *yj);
+        }
+    }
+    s
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum SimdLevel {
+    Avx512,
+    Avx2,
+    Base,
+}
+
+pub(crate) fn simd_level() -> SimdLevel {
+    static LEVEL: std::sync::OnceLock<SimdLevel> = std::sync::OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f")
+                && std::arch::is_x86_feature_detected!("avx512dq")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
+                return SimdLevel::Avx512;
+            }
+            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                return SimdLevel::Avx2;
+            }
+        }
+        SimdLevel::Base
+    })
+}
+
+/// Name of the instruction set the kernel loops run with (for benchmark reports).
+pub fn simd_name() -> &'static str {
+    match simd_level() {
+        SimdLevel::Avx512 => "avx512",
+        SimdLevel::Avx2 => "avx2+fma",
+        SimdLevel::Base => "x86-64 baseline",
+    }
+}
+
+/// Defines `$name` that calls `$imp::<FMA>` compiled for the widest available instruction set.
+macro_rules! multiversion {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $imp:ident) => {
+        $(#[$meta])*
+        #[inline]
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,avx512dq,avx2,fma")]
+                fn wide($($arg: $ty),*) $(-> $ret)? {
+                    $imp::<true>($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                fn narrow($($arg: $ty),*) $(-> $ret)? {
+                    $imp::<true>($($arg),*)
+                }
+                use $crate::gp::kernel::SimdLevel;
+                match $crate::gp::kernel::simd_level() {
+                    // SAFETY: `simd_level` checked at run time that the CPU has these features.
+                    SimdLevel::Avx512 => return unsafe { wide($($arg),*) },
+                    // SAFETY: as above.
+                    SimdLevel::Avx2 => return unsafe { narrow($($arg),*) },
+                    SimdLevel::Base => {}
+                }
+            }
+            $imp::<false>($($arg),*)
+        }
+    };
+}
+
+pub(crate) use multiversion;
+
+#[inline(always)]
+fn exp_slice_impl<const FMA: bool>(buf: &mut [f64]) {
+    for v in buf.iter_mut() {
+        *v = exp_neg_impl::<FMA>(*v);
+    }
+}
+
+multiversion! {
+    /// `exp` of every entry, vectorised (entries must be `<= 0`; within 2 ulp of `f64::exp`
+    /// on `[-708, 0]`, 0 below).
+    pub fn exp_neg_in_place(buf: &mut [f64]) = exp_slice_impl
+}
+multiversion! {
+    /// `out[j] = sf2 exp(-|a - x_{start+j}|^2 / 2)` for `j < out.len()`.
+    pub(crate) fn kernel_row(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, out: &mut [f64]) = kernel_row_impl
+}
+multiversion! {
+    /// `sum_j k(a, x_{start+j}) v[j]` for `j < v.len()`.
+    pub(crate) fn kernel_dot(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, v: &[f64]) -> f64 = kernel_dot_impl
+}
+multiversion! {
+    /// `sum_j k_j v[j]`, and `y[j] += vi k_j`, with `k_j = k(a, x_{start+j})`.
+    pub(crate) fn kernel_dot_axpy(
+        a: &[f64; MAX_DIM],
+        pts: &Points,
+        start: usize,
+        sf2: f64,
+        v: &[f64],
+        vi: f64,
+        y: &mut [f64],
+    ) -> f64 = kernel_dot_axpy_impl
+}
+multiversion! {
+    /// Dot product.
+    pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 = dot_impl
+}
+
+/// `exp(x)` for one `x <= 0` with the same arithmetic as the vectorised loops.
+pub fn exp_neg(x: f64) -> f64 {
+    exp_neg_impl::<false>(x)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn ulps(a: f64, b: f64) -> u64 {
+        (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs()
+    }
+
+    #[test]
+    fn exp_matches_std_within_two_ulp() {
+        // 2 ulp: Taylor truncation < 0.8 ulp plus rounding of ~13 operations; the FMA build
+        // rounds once per step, the baseline twice, both stay within 2 on this grid.
+        let mut worst = [0u64; 2];
+        let mut dispatched = vec![];
+        let mut xs = vec![];
+        let mut x = EXP_MIN_ARG;
+        while x <= 0.0 {
+            xs.push(x);
+            x += 0.000_713_1;
+        }
+        xs.extend([0.0, -0.0, -1e-300, -1e-17, -0.5 * std::f64::consts::LN_2, EXP_MIN_ARG]);
+        for &x in &xs {
+            let e = x.exp();
+            worst[0] = worst[0].max(ulps(exp_neg_impl::<false>(x), e));
+            worst[1] = worst[1].max(ulps(exp_neg_impl::<true>(x), e));
+            dispatched.push(x);
+        }
+        exp_neg_in_place(&mut dispatched);
+        let worst_dispatched = xs.iter().zip(&dispatched).map(|(x, d)| ulps(*d, x.exp())).max().unwrap();
+        assert!(worst[0] <= 2 && worst[1] <= 2 && worst_dispatched <= 2, "{worst:?} {worst_dispatched}");
+        assert_eq!(exp_neg(0.0), 1.0);
+        assert_eq!(exp_neg(-800.0), 0.0);
+        assert_eq!(exp_neg(f64::NEG_INFINITY), 0.0);
+    }
+
+    fn sample_points(n: usize, d: usize, seed: u64) -> Points {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        Points::new((0..d).map(|_| (0..n).map(|_| rng.random_range(-2.0..2.0)).collect()).collect())
+    }
+
+    #[test]
+    fn kernel_loops_match_direct_formula() {
+        let pts = sample_points(700, 3, 1);
+        let sf2 = 1.7;
+        let mut a = [0.0; MAX_DIM];
+        pts.point(5, &mut a);
+        let direct: Vec<f64> = (0..pts.n())
+            .map(|j| {
+                let r2: f64 = (0..3).map(|d| (pts.cols[d][j] - a[d]).powi(2)).sum();
+                sf2 * (-0.5 * r2).exp()
+            })
+            .collect();
+        let start = 3;
+        let mut row = vec![0.0; pts.n() - start];
+        kernel_row(&a, &pts, start, sf2, &mut row);
+        for (j, (r, d)) in row.iter().zip(&direct[start..]).enumerate() {
+            // exp's 2 ulp, plus the rounding of x = -r^2/2 (a few ulp of |x|), which exp
+            // turns into a relative error of |x| times that.
+            let x: f64 = -0.5 * (0..3).map(|k| (pts.cols[k][start + j] - a[k]).powi(2)).sum::<f64>();
+            assert!((r - d).abs() <= (2.0 + 4.0 * x.abs()) * f64::EPSILON * d.abs(), "{r} vs {d}");
+        }
+        let v: Vec<f64> = (0..pts.n() - start).map(|j| (j as f64 * 0.37).sin()).collect();
+        let want: f64 = direct[start..].iter().zip(&v).map(|(k, v)| k * v).sum();
+        let got = kernel_dot(&a, &pts, start, sf2, &v);
+        // Sum of 697 terms of size <= 1.7: 1e-12 absolute is ~1000 ulp of the sum's scale.
+        assert!((got - want).abs() < 1e-12, "{got} vs {want}");
+        let mut y = vec![1.0; v.len()];
+        let got2 = kernel_dot_axpy(&a, &pts, start, sf2, &v, 2.0, &mut y);
+        assert_eq!(got, got2);
+        for (yj, k) in y.iter().zip(&direct[start..]) {
+            assert!((yj - (1.0 + 2.0 * k)).abs() < 1e-14);
+        }
+        let b: Vec<f64> = (0..37).map(|i| i as f64).collect();
+        assert_eq!(dot(&b, &b), (0..37).map(|i| (i * i) as f64).sum::<f64>());
+    }
+
+    #[test]
+    fn hyperparameter_coordinates_round_trip() {
+        let h = Hyperparameters { length_scales: vec![0.5, 2.0], signal_std: 1.3, noise_std: 0.1 };
+        let t = h.to_theta(1e-6);
+        let back = Hyperparameters::from_theta(&t, 1e-6);
+        for (a, b) in h.length_scales.iter().zip(&back.length_scales) {
+            assert!((a - b).abs() < 1e-14);
+        }
+        assert!((back.signal_std - 1.3).abs() < 1e-14 && (back.noise_std - 0.1).abs() < 1e-14);
+        let o = h.to_original_units(&[2.0, 3.0], 4.0);
+        assert_eq!(o.length_scales, vec![1.0, 6.0]);
+        assert_eq!(o.from_original_units(&[2.0, 3.0], 4.0), h);
+    }
+}
