@@ -118,7 +118,10 @@ fn score(model: &GpModel, test: &Data) -> Value {
                 se_f += (f[o][i] - m).powi(2);
             }
         }
-        out.insert(name.to_string(), json!({"rmse": (se / n).sqrt(), "nlpd": nlpd / n, "rmse_f": (se_f / n).sqrt()}));
+        out.insert(
+            name.to_string(),
+            json!({"rmse": (se / n).sqrt(), "nlpd": nlpd / n, "rmse_f": (se_f / n).sqrt()}),
+        );
     }
     Value::Object(out)
 }
@@ -143,7 +146,11 @@ fn fit_section(n: usize, dir: &Path) -> Value {
     let t = Instant::now();
     let (model, rep) = GpModel::fit(&train.x, &train.y, &names(), &cfg).expect("fit");
     let total = t.elapsed().as_secs_f64();
-    let post: Vec<Value> = rep.outputs.iter().map(|o| serde_json::to_value(&o.posterior).unwrap()).collect();
+    let post: Vec<Value> = rep
+        .outputs
+        .iter()
+        .map(|o| serde_json::to_value(&o.posterior).unwrap())
+        .collect();
     let hyper: Vec<Value> = rep
         .outputs
         .iter()
@@ -185,9 +192,20 @@ fn cholesky_rate(n: usize, reps: usize) -> Value {
     let mut best = f64::INFINITY;
     for _ in 0..reps {
         let mut a = k.clone();
-        let mut mem = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()));
+        let mut mem = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(
+            n,
+            par,
+            Default::default(),
+        ));
         let t = Instant::now();
-        factor::cholesky_in_place(a.as_mut(), Default::default(), par, MemStack::new(&mut mem), Default::default()).expect("SPD");
+        factor::cholesky_in_place(
+            a.as_mut(),
+            Default::default(),
+            par,
+            MemStack::new(&mut mem),
+            Default::default(),
+        )
+        .expect("SPD");
         best = best.min(t.elapsed().as_secs_f64());
     }
     let flops = (n as f64).powi(3) / 3.0;
@@ -200,10 +218,20 @@ fn dense10000(dir: &Path) -> Value {
     // Hyperparameters from the default fit, then both posteriors with them.
     let (auto, _) = GpModel::fit(&train.x, &train.y, &names(), &GpConfig::default()).expect("fit");
     let hyper: Vec<_> = (0..2).map(|o| auto.hyperparameters(o)).collect();
-    let dense_cfg = GpConfig { solver: Solver::Cholesky, keep_dense_factor: true, max_dense_gib: 16.0, ..GpConfig::default() };
-    let (dense, rep) = GpModel::condition(&train.x, &train.y, &names(), &hyper, &dense_cfg).expect("dense");
-    let cg_cfg = GpConfig { solver: Solver::Cg, ..GpConfig::default() };
-    let (cg, cg_rep) = GpModel::condition(&train.x, &train.y, &names(), &hyper, &cg_cfg).expect("cg");
+    let dense_cfg = GpConfig {
+        solver: Solver::Cholesky,
+        keep_dense_factor: true,
+        max_dense_gib: 16.0,
+        ..GpConfig::default()
+    };
+    let (dense, rep) =
+        GpModel::condition(&train.x, &train.y, &names(), &hyper, &dense_cfg).expect("dense");
+    let cg_cfg = GpConfig {
+        solver: Solver::Cg,
+        ..GpConfig::default()
+    };
+    let (cg, cg_rep) =
+        GpModel::condition(&train.x, &train.y, &names(), &hyper, &cg_cfg).expect("cg");
     let z = rows(&test.x, 30);
     let mut exact = Vec::new();
     let exact_us = time_us(5, || exact = dense.predict_exact_variance(&z).unwrap());
@@ -215,8 +243,12 @@ fn dense10000(dir: &Path) -> Value {
     let nv = dense.noise_variances();
     let mut err = Vec::new();
     for o in 0..2 {
-        let rel = (0..2000).map(|i| (v[i * 2 + o] - ex_all[i * 2 + o]).abs() / ex_all[i * 2 + o]).fold(0.0, f64::max);
-        let rel_pred = (0..2000).map(|i| (v[i * 2 + o] - ex_all[i * 2 + o]).abs() / (ex_all[i * 2 + o] + nv[o])).fold(0.0, f64::max);
+        let rel = (0..2000)
+            .map(|i| (v[i * 2 + o] - ex_all[i * 2 + o]).abs() / ex_all[i * 2 + o])
+            .fold(0.0, f64::max);
+        let rel_pred = (0..2000)
+            .map(|i| (v[i * 2 + o] - ex_all[i * 2 + o]).abs() / (ex_all[i * 2 + o] + nv[o]))
+            .fold(0.0, f64::max);
         err.push(json!({"max_rel_latent": rel, "max_rel_predictive": rel_pred}));
     }
     let (mut mc, mut md) = (vec![0.0; 4000], vec![0.0; 4000]);
@@ -236,8 +268,13 @@ fn dense10000(dir: &Path) -> Value {
 fn mean_agreement(a: &[f64], b: &[f64]) -> Vec<f64> {
     (0..2)
         .map(|o| {
-            let scale = (0..a.len() / 2).map(|i| b[i * 2 + o].abs()).fold(0.0, f64::max);
-            (0..a.len() / 2).map(|i| (a[i * 2 + o] - b[i * 2 + o]).abs()).fold(0.0, f64::max) / scale
+            let scale = (0..a.len() / 2)
+                .map(|i| b[i * 2 + o].abs())
+                .fold(0.0, f64::max);
+            (0..a.len() / 2)
+                .map(|i| (a[i * 2 + o] - b[i * 2 + o]).abs())
+                .fold(0.0, f64::max)
+                / scale
         })
         .collect()
 }
@@ -247,8 +284,12 @@ fn cg20000(dir: &Path) -> Value {
     let test = read(&dir.join("test_n2000.csv"), true);
     let (auto, _) = GpModel::fit(&train.x, &train.y, &names(), &GpConfig::default()).expect("fit");
     let hyper: Vec<_> = (0..2).map(|o| auto.hyperparameters(o)).collect();
-    let dense_cfg = GpConfig { solver: Solver::Cholesky, ..GpConfig::default() };
-    let (dense, rep) = GpModel::condition(&train.x, &train.y, &names(), &hyper, &dense_cfg).expect("dense");
+    let dense_cfg = GpConfig {
+        solver: Solver::Cholesky,
+        ..GpConfig::default()
+    };
+    let (dense, rep) =
+        GpModel::condition(&train.x, &train.y, &names(), &hyper, &dense_cfg).expect("dense");
     let zall = rows(&test.x, 2000);
     let (mut mc, mut md) = (vec![0.0; 4000], vec![0.0; 4000]);
     auto.predict_mean_into(&zall, &mut mc);
@@ -260,7 +301,10 @@ fn refit(dir: &Path) -> Value {
     // Lap-by-lap use: a model on the first 10 000 points, then new data up to 18 000.
     let big = read(&dir.join("train_n20000.csv"), false);
     let head = |n: usize| -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
-        (big.x.iter().map(|c| c[..n].to_vec()).collect(), big.y.iter().map(|c| c[..n].to_vec()).collect())
+        (
+            big.x.iter().map(|c| c[..n].to_vec()).collect(),
+            big.y.iter().map(|c| c[..n].to_vec()).collect(),
+        )
     };
     let (x10, y10) = head(10_000);
     let (model, _) = GpModel::fit(&x10, &y10, &names(), &GpConfig::default()).expect("fit");
@@ -305,7 +349,11 @@ fn generate(n: usize, seed: u64) -> Data {
     for i in 0..3 {
         for j in 0..=i {
             let s: f64 = (0..j).map(|k| ch[i][k] * ch[j][k]).sum();
-            ch[i][j] = if i == j { (cov[i][i] - s).sqrt() } else { (cov[i][j] - s) / ch[j][j] };
+            ch[i][j] = if i == j {
+                (cov[i][i] - s).sqrt()
+            } else {
+                (cov[i][j] - s) / ch[j][j]
+            };
         }
     }
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -314,12 +362,17 @@ fn generate(n: usize, seed: u64) -> Data {
     let mut y = vec![Vec::with_capacity(n); 2];
     for _ in 0..n {
         let e = [randn(), randn(), randn()];
-        let z: Vec<f64> = (0..3).map(|i| (0..3).map(|k| ch[i][k] * e[k]).sum()).collect();
+        let z: Vec<f64> = (0..3)
+            .map(|i| (0..3).map(|k| ch[i][k] * e[k]).sum())
+            .collect();
         let (vy, r, d) = (z[0], z[1], z[2]);
         let af = d - (vy + LF * r) / VX;
         let ar = -(vy - LR * r) / VX;
         let (ff_lin, fr_lin) = (CF * af, CR * ar);
-        let (ff, fr) = (df * (cf_true * af / df).tanh(), dr * (cr_true * ar / dr).tanh());
+        let (ff, fr) = (
+            df * (cf_true * af / df).tanh(),
+            dr * (cr_true * ar / dr).tanh(),
+        );
         let cd = d.cos();
         let dvy = (ff * cd + fr) / M - (ff_lin * cd + fr_lin) / M;
         let dr_ = (LF * ff * cd - LR * fr) / IZ - (LF * ff_lin * cd - LR * fr_lin) / IZ;
@@ -336,7 +389,8 @@ fn n100000(dir: &Path) -> Value {
     let train = generate(100_000, 2024);
     let test = read(&dir.join("test_n2000.csv"), true);
     let t = Instant::now();
-    let (model, rep) = GpModel::fit(&train.x, &train.y, &names(), &GpConfig::default()).expect("fit");
+    let (model, rep) =
+        GpModel::fit(&train.x, &train.y, &names(), &GpConfig::default()).expect("fit");
     let total = t.elapsed().as_secs_f64();
     json!({
         "n": 100_000, "fit_seconds": total, "hyper_seconds": rep.hyper_seconds, "posterior_seconds": rep.posterior_seconds,
@@ -372,7 +426,11 @@ fn child(name: &str) -> Value {
         .expect("child runs");
     assert!(out.status.success(), "section {name} failed");
     let text = String::from_utf8_lossy(&out.stdout);
-    let line = text.lines().rev().find(|l| l.starts_with('{') || l.starts_with('[')).unwrap_or("null");
+    let line = text
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{') || l.starts_with('['))
+        .unwrap_or("null");
     eprintln!("   done in {:.1} s", t.elapsed().as_secs_f64());
     serde_json::from_str(line).expect("child prints JSON")
 }
@@ -384,10 +442,18 @@ fn f(v: &Value) -> f64 {
 /// The peers' figures, quoted from `../shared/bench/gp/README.md` (not measured here).
 fn peers(n: usize) -> &'static str {
     match n {
-        1000 => "sklearn 6.0 s (idle; 68.3 loaded), RMSE 0.156/0.109, NLPD -0.445/-0.829, pred 0.49/14.1 ms; GPyTorch 24.5 s",
-        4000 => "sklearn 149 s (idle), RMSE 0.152/0.103, NLPD -0.468/-0.857; GPyTorch 441.7 s, not converged",
-        10000 => "sklearn infeasible (12 GiB/eval); scipy fixed-hyper 50.2 s, RMSE 0.150/0.104, NLPD -0.440/-0.823, pred 1.95/484 ms; GPyTorch LOVE 2.0-6.3 ms",
-        20000 => "scipy fixed-hyper 119.9 s (1 thread), RMSE 0.150/0.102, NLPD -0.433/-0.823, pred 3.78/656 ms",
+        1000 => {
+            "sklearn 6.0 s (idle; 68.3 loaded), RMSE 0.156/0.109, NLPD -0.445/-0.829, pred 0.49/14.1 ms; GPyTorch 24.5 s"
+        }
+        4000 => {
+            "sklearn 149 s (idle), RMSE 0.152/0.103, NLPD -0.468/-0.857; GPyTorch 441.7 s, not converged"
+        }
+        10000 => {
+            "sklearn infeasible (12 GiB/eval); scipy fixed-hyper 50.2 s, RMSE 0.150/0.104, NLPD -0.440/-0.823, pred 1.95/484 ms; GPyTorch LOVE 2.0-6.3 ms"
+        }
+        20000 => {
+            "scipy fixed-hyper 119.9 s (1 thread), RMSE 0.150/0.102, NLPD -0.433/-0.823, pred 3.78/656 ms"
+        }
         _ => "",
     }
 }
@@ -401,8 +467,19 @@ fn main() {
         return;
     }
     let quick = args.iter().any(|a| a == "quick");
-    let only = args.iter().find_map(|a| a.strip_prefix("only=")).map(str::to_string);
-    let mut sections = vec!["chol", "n1000", "n4000", "n10000", "n20000", "dense10000", "refit"];
+    let only = args
+        .iter()
+        .find_map(|a| a.strip_prefix("only="))
+        .map(str::to_string);
+    let mut sections = vec![
+        "chol",
+        "n1000",
+        "n4000",
+        "n10000",
+        "n20000",
+        "dense10000",
+        "refit",
+    ];
     if !quick {
         sections.extend(["cg20000", "n100000"]);
     }
@@ -410,24 +487,43 @@ fn main() {
         sections.retain(|s| s == o);
     }
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
-    eprintln!("data: {}  kernel SIMD: {}  rayon threads: {}  load: {}", dir.display(), pitwall::gp::kernel::simd_name(), rayon::current_num_threads(), load.trim());
+    eprintln!(
+        "data: {}  kernel SIMD: {}  rayon threads: {}  load: {}",
+        dir.display(),
+        pitwall::gp::kernel::simd_name(),
+        rayon::current_num_threads(),
+        load.trim()
+    );
     let mut res = serde_json::Map::new();
     for s in &sections {
         res.insert(s.to_string(), child(s));
     }
     let load_end = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
 
-    println!("\n## pitwall GP benchmark (2-core machine, load at start {} / end {})\n", load.split_whitespace().next().unwrap_or("?"), load_end.split_whitespace().next().unwrap_or("?"));
+    println!(
+        "\n## pitwall GP benchmark (2-core machine, load at start {} / end {})\n",
+        load.split_whitespace().next().unwrap_or("?"),
+        load_end.split_whitespace().next().unwrap_or("?")
+    );
     if let Some(c) = res.get("chol") {
         for r in c.as_array().unwrap() {
-            println!("dense Cholesky (faer, 2 threads) n = {}: {:.3} s, {:.1} GFLOP/s", r["n"], f(&r["seconds"]), f(&r["gflops"]));
+            println!(
+                "dense Cholesky (faer, 2 threads) n = {}: {:.3} s, {:.1} GFLOP/s",
+                r["n"],
+                f(&r["seconds"]),
+                f(&r["gflops"])
+            );
         }
         println!();
     }
-    println!("| n | solver | hyper s | posterior s | fit total s | predict-30 mean µs | mean+var µs (2 threads) | RMSE y1 / y2 | NLPD y1 / y2 | RMSE vs f y1 / y2 | peak GiB | peers (README, not re-measured) |");
+    println!(
+        "| n | solver | hyper s | posterior s | fit total s | predict-30 mean µs | mean+var µs (2 threads) | RMSE y1 / y2 | NLPD y1 / y2 | RMSE vs f y1 / y2 | peak GiB | peers (README, not re-measured) |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     for n in [1000usize, 4000, 10_000, 20_000, 100_000] {
-        let Some(r) = res.get(&format!("n{n}")) else { continue };
+        let Some(r) = res.get(&format!("n{n}")) else {
+            continue;
+        };
         let p = &r["predict30"];
         let s = &r["score"];
         println!(
@@ -452,12 +548,19 @@ fn main() {
     }
     println!();
     if let Some(d) = res.get("dense10000") {
-        let chol = res.get("chol").and_then(|c| c.as_array()).and_then(|a| a.get(1)).map(|r| f(&r["seconds"]));
+        let chol = res
+            .get("chol")
+            .and_then(|c| c.as_array())
+            .and_then(|a| a.get(1))
+            .map(|r| f(&r["seconds"]));
         let dp = f(&d["dense_posterior_seconds"]);
         println!(
             "n = 10 000, per output: dense posterior {:.2} s ({}), CG posterior {:.2} s; exact-variance predict-30 {:.0} µs; low-rank variance vs exact: max rel (latent) {:.1e} / {:.1e}, max rel (predictive) {:.1e} / {:.1e}; CG vs dense mean max rel {:.1e} / {:.1e}",
             dp,
-            chol.map_or("no Cholesky timing".into(), |c| format!("{:.2}x one dense Cholesky", dp / c)),
+            chol.map_or("no Cholesky timing".into(), |c| format!(
+                "{:.2}x one dense Cholesky",
+                dp / c
+            )),
             f(&d["cg_posterior_seconds"]),
             f(&d["exact_variance_predict30_us"]),
             f(&d["lowrank_vs_exact"][0]["max_rel_latent"]),
@@ -479,11 +582,19 @@ fn main() {
     }
     if let Some(d) = res.get("refit") {
         for r in d.as_array().unwrap() {
-            println!("refit_posterior to n = {}: {:.2} s (both outputs); CG {}", r["n"], f(&r["seconds_both_outputs"]), r["cg"]);
+            println!(
+                "refit_posterior to n = {}: {:.2} s (both outputs); CG {}",
+                r["n"],
+                f(&r["seconds_both_outputs"]),
+                r["cg"]
+            );
         }
     }
     if let Some(d) = res.get("n100000") {
         println!("n = 100 000 CG detail: {}", d["cg"]);
     }
-    println!("\nraw: {}", serde_json::to_string(&Value::Object(res)).unwrap());
+    println!(
+        "\nraw: {}",
+        serde_json::to_string(&Value::Object(res)).unwrap()
+    );
 }

@@ -21,12 +21,15 @@ struct Cli {
 enum Command {
     /// Print version and build information.
     Info(cli::info::Args),
+    /// Fit, validate or use Gaussian-process compensation models.
+    Gp(cli::gp::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(a) => cli::info::run(a),
+        Command::Gp(a) => cli::gp::run(a),
     };
     cli::finish(result)
 }

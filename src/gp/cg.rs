@@ -56,9 +56,16 @@ impl LowRank {
         let mut d = vec![sf2; p];
         let mut local = Vec::with_capacity(max_rank);
         for k in 0..max_rank {
-            let (ip, dmax) = d.iter().copied().enumerate().fold((0, f64::NEG_INFINITY), |b, (i, v)| {
-                if v > b.1 { (i, v) } else { b }
-            });
+            let (ip, dmax) =
+                d.iter()
+                    .copied()
+                    .enumerate()
+                    .fold(
+                        (0, f64::NEG_INFINITY),
+                        |b, (i, v)| {
+                            if v > b.1 { (i, v) } else { b }
+                        },
+                    );
             if k > 0 && dmax <= tol_rel * sf2 {
                 break;
             }
@@ -102,14 +109,22 @@ impl LowRank {
                     phi[c * n + gi] = phi_p[c * p + i];
                 }
             }
-            return Self { pivots, phi, l_uu, n, max_residual: d.iter().copied().fold(0.0, f64::max) };
+            return Self {
+                pivots,
+                phi,
+                l_uu,
+                n,
+                max_residual: d.iter().copied().fold(0.0, f64::max),
+            };
         }
         drop(phi_p);
-        phi.par_chunks_mut(n).zip(pivots.par_iter()).for_each(|(col, &u)| {
-            let mut a = [0.0; MAX_DIM];
-            xs.point(u, &mut a);
-            kernel_row(&a, xs, 0, sf2, col);
-        });
+        phi.par_chunks_mut(n)
+            .zip(pivots.par_iter())
+            .for_each(|(col, &u)| {
+                let mut a = [0.0; MAX_DIM];
+                xs.point(u, &mut a);
+                kernel_row(&a, xs, 0, sf2, col);
+            });
         {
             // Phi L_UU^T = K_XU  <=>  L_UU Phi^T = K_UX.
             let l = MatRef::from_column_major_slice(&l_uu, m, m);
@@ -123,7 +138,13 @@ impl LowRank {
                 (sf2 - q).max(0.0)
             })
             .reduce(|| 0.0, f64::max);
-        Self { pivots, phi, l_uu, n, max_residual }
+        Self {
+            pivots,
+            phi,
+            l_uu,
+            n,
+            max_residual,
+        }
     }
 
     pub fn rank(&self) -> usize {
@@ -161,8 +182,15 @@ impl LowRank {
             a[i * m + i] += 1.0;
         }
         // A = I + G / sigma2 has eigenvalues >= 1, so this cannot fail.
-        assert!(super::posterior::cholesky_in_place(&mut a, m, Par::Seq), "I + G/s2 is SPD");
-        Preconditioner { low: self, r: a, sigma2 }
+        assert!(
+            super::posterior::cholesky_in_place(&mut a, m, Par::Seq),
+            "I + G/s2 is SPD"
+        );
+        Preconditioner {
+            low: self,
+            r: a,
+            sigma2,
+        }
     }
 }
 
@@ -330,7 +358,13 @@ pub(crate) fn pcg(
     }
     // True residual: the recursive one drifts by O(eps * cond) over many iterations.
     symmetric_matvec(xs, sf2, diag_total, &x, &mut ap);
-    let true_rel = b.iter().zip(&ap).map(|(bi, a)| (bi - a) * (bi - a)).sum::<f64>().sqrt() / bnorm;
+    let true_rel = b
+        .iter()
+        .zip(&ap)
+        .map(|(bi, a)| (bi - a) * (bi - a))
+        .sum::<f64>()
+        .sqrt()
+        / bnorm;
     CgOutcome {
         x,
         report: CgReport {
@@ -349,7 +383,11 @@ mod tests {
 
     fn points(n: usize, d: usize, seed: u64) -> Points {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        Points::new((0..d).map(|_| (0..n).map(|_| rng.random_range(-1.5..1.5)).collect()).collect())
+        Points::new(
+            (0..d)
+                .map(|_| (0..n).map(|_| rng.random_range(-1.5..1.5)).collect())
+                .collect(),
+        )
     }
 
     fn dense(xs: &Points, sf2: f64, diag: f64) -> Vec<Vec<f64>> {
@@ -396,17 +434,27 @@ mod tests {
             let mut worst = 0.0f64;
             for i in 0..400 {
                 for j in 0..400 {
-                    let q: f64 = (0..m).map(|c| low.phi[c * 400 + i] * low.phi[c * 400 + j]).sum();
+                    let q: f64 = (0..m)
+                        .map(|c| low.phi[c * 400 + i] * low.phi[c * 400 + j])
+                        .sum();
                     worst = worst.max((k[i][j] - q).abs());
                 }
             }
             // |K - Q|_ij <= sqrt(r_i r_j) <= max residual (Cauchy-Schwarz for the PSD residual).
-            assert!(worst <= low.max_residual + 1e-12, "{label}: {worst} vs {}", low.max_residual);
+            assert!(
+                worst <= low.max_residual + 1e-12,
+                "{label}: {worst} vs {}",
+                low.max_residual
+            );
             // The stopping rule holds on the pool: every pool point's residual is below tol
             // (plus rounding of the O(1) entries); off-pool points are only bounded above.
             for &i in pool {
                 let q: f64 = (0..m).map(|c| low.phi[c * 400 + i].powi(2)).sum();
-                assert!(1.0 - q <= tol + 1e-13, "{label}: pool point {i} residual {}", 1.0 - q);
+                assert!(
+                    1.0 - q <= tol + 1e-13,
+                    "{label}: pool point {i} residual {}",
+                    1.0 - q
+                );
             }
             if pool.len() == 400 {
                 assert!(m < 150, "smooth 2-D kernel should need few pivots, got {m}");

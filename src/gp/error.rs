@@ -12,7 +12,9 @@ use crate::artefact::ArtefactError;
 #[non_exhaustive]
 pub enum GpError {
     /// Fewer rows than the fit needs.
-    #[error("{context}: {rows} rows, at least {min} are needed: collect more data or lower the minimum")]
+    #[error(
+        "{context}: {rows} rows, at least {min} are needed: collect more data or lower the minimum"
+    )]
     TooFewRows {
         /// What was being fitted (file or data set name).
         context: String,
@@ -22,7 +24,9 @@ pub enum GpError {
         min: usize,
     },
     /// A feature or output value is NaN or infinite.
-    #[error("{context}: column `{column}` has a non-finite value ({value}) at row {row}: drop or repair that row")]
+    #[error(
+        "{context}: column `{column}` has a non-finite value ({value}) at row {row}: drop or repair that row"
+    )]
     NonFinite {
         /// What was being fitted.
         context: String,
@@ -34,7 +38,9 @@ pub enum GpError {
         value: f64,
     },
     /// A feature (or output) has zero spread, so it cannot be standardised.
-    #[error("{context}: column `{column}` is constant ({value}): drop it from the feature or output list")]
+    #[error(
+        "{context}: column `{column}` is constant ({value}): drop it from the feature or output list"
+    )]
     Constant {
         /// What was being fitted.
         context: String,
@@ -77,7 +83,9 @@ pub enum GpError {
         limit_gib: f64,
     },
     /// No hyperparameter restart produced a usable optimum.
-    #[error("output `{output}`: every hyperparameter restart failed ({message}); check the data for outliers")]
+    #[error(
+        "output `{output}`: every hyperparameter restart failed ({message}); check the data for outliers"
+    )]
     HyperparameterFit {
         /// The output.
         output: String,
@@ -107,4 +115,7 @@ pub enum GpError {
     /// The header or body of an artefact could not be read or written.
     #[error(transparent)]
     Artefact(#[from] ArtefactError),
+    /// A data table could not be read or lacks a column.
+    #[error(transparent)]
+    Table(#[from] crate::report::ReportError),
 }

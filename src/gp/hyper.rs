@@ -103,7 +103,11 @@ pub(crate) fn lml_and_grad(
         ls: [f64; MAX_DIM],
         trace: f64,
     }
-    let zero = Sums { f: 0.0, ls: [0.0; MAX_DIM], trace: 0.0 };
+    let zero = Sums {
+        f: 0.0,
+        ls: [0.0; MAX_DIM],
+        trace: 0.0,
+    };
     let sums = (0..n)
         .into_par_iter()
         .with_min_len(16)
@@ -126,7 +130,11 @@ pub(crate) fn lml_and_grad(
                 for (dd, sd) in s.ls.iter_mut().enumerate().take(d) {
                     let xd = &xs.cols[dd][j + 1..];
                     let ad = a[dd];
-                    *sd = 2.0 * kb.iter().zip(xd).map(|(w, &xi)| w * (xi - ad) * (xi - ad)).sum::<f64>();
+                    *sd = 2.0
+                        * kb.iter()
+                            .zip(xd)
+                            .map(|(w, &xi)| w * (xi - ad) * (xi - ad))
+                            .sum::<f64>();
                 }
                 let wjj = aj * aj - kinv[j * n + j];
                 s.f += wjj * sf2;
@@ -148,7 +156,11 @@ pub(crate) fn lml_and_grad(
     let mut grad: Vec<f64> = sums.ls[..d].iter().map(|s| 0.5 * s).collect();
     grad.push(sums.f);
     grad.push(sums.trace * (sn2 - noise_var_min));
-    Ok(LmlValue { lml, grad, jitter: jit })
+    Ok(LmlValue {
+        lml,
+        grad,
+        jitter: jit,
+    })
 }
 
 /// Best point seen by one L-BFGS run, and counters (shared with the argmin problem so that a
@@ -182,9 +194,18 @@ impl LmlProblem<'_> {
         // exp(±40) already means a length scale of 1e17 or a variance of 1e35: the line
         // search has left every useful region.
         if theta.iter().any(|t| !t.is_finite() || t.abs() > 40.0) {
-            return Err(argmin::core::Error::msg(format!("hyperparameters left the range: {theta:?}")));
+            return Err(argmin::core::Error::msg(format!(
+                "hyperparameters left the range: {theta:?}"
+            )));
         }
-        let v = match lml_and_grad(self.x, self.y, theta, self.noise_var_min, &self.jitter, self.par) {
+        let v = match lml_and_grad(
+            self.x,
+            self.y,
+            theta,
+            self.noise_var_min,
+            &self.jitter,
+            self.par,
+        ) {
             Ok(v) => v,
             Err(e) => {
                 self.track.lock().expect("not poisoned").last_error = Some(e.to_string());
@@ -281,17 +302,36 @@ struct RunOutcome {
     error: Option<String>,
 }
 
-fn run_lbfgs(x: &Points, y: &[f64], theta0: &[f64], config: &GpConfig, max_iters: u64, par: Par) -> RunOutcome {
+fn run_lbfgs(
+    x: &Points,
+    y: &[f64],
+    theta0: &[f64],
+    config: &GpConfig,
+    max_iters: u64,
+    par: Par,
+) -> RunOutcome {
     let track = Mutex::new(Track::default());
-    let problem = LmlProblem { x, y, noise_var_min: config.noise_var_min, jitter: config.jitter, par, track: &track };
+    let problem = LmlProblem {
+        x,
+        y,
+        noise_var_min: config.noise_var_min,
+        jitter: config.jitter,
+        par,
+        track: &track,
+    };
     let result = LBFGS::new(MoreThuenteLineSearch::new(), 7)
         .with_tolerance_grad(config.tol_grad)
         .and_then(|s| s.with_tolerance_cost(config.tol_cost))
         .and_then(|solver| {
-            Executor::new(problem, solver).configure(|s| s.param(theta0.to_vec()).max_iters(max_iters)).run()
+            Executor::new(problem, solver)
+                .configure(|s| s.param(theta0.to_vec()).max_iters(max_iters))
+                .run()
         });
     let (iterations, status) = match &result {
-        Ok(r) => (r.state().get_iter(), r.state().get_termination_status().to_string()),
+        Ok(r) => (
+            r.state().get_iter(),
+            r.state().get_termination_status().to_string(),
+        ),
         Err(e) => (0, format!("stopped: {e}")),
     };
     let t = track.into_inner().expect("not poisoned");
@@ -320,7 +360,14 @@ fn run_lbfgs(x: &Points, y: &[f64], theta0: &[f64], config: &GpConfig, max_iters
 /// noise 0.3; restarts log-uniform in length scale [0.3, 5], signal [0.5, 2], noise
 /// [0.03, 0.7].
 fn starting_points(d: usize, restarts: usize, seed: u64, noise_var_min: f64) -> Vec<Vec<f64>> {
-    let mut out = vec![Hyperparameters { length_scales: vec![1.0; d], signal_std: 1.0, noise_std: 0.3 }.to_theta(noise_var_min)];
+    let mut out = vec![
+        Hyperparameters {
+            length_scales: vec![1.0; d],
+            signal_std: 1.0,
+            noise_std: 0.3,
+        }
+        .to_theta(noise_var_min),
+    ];
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut log_uniform = |lo: f64, hi: f64| (rng.random_range(lo.ln()..hi.ln())).exp();
     for _ in 0..restarts {
@@ -377,10 +424,23 @@ pub(crate) fn fit(
         let runs: Vec<RunOutcome> = if k == 0 {
             // Restarts in parallel, one core each.
             let max_iters = config.max_iters_screen;
-            starts.par_iter().map(|t| run_lbfgs(&xk, &yk, t, config, max_iters, Par::Seq)).collect()
+            starts
+                .par_iter()
+                .map(|t| run_lbfgs(&xk, &yk, t, config, max_iters, Par::Seq))
+                .collect()
         } else {
-            let from = best.as_ref().map(|b| b.0.clone()).expect("stage 0 produced a best point");
-            vec![run_lbfgs(&xk, &yk, &from, config, config.max_iters_polish, Par::rayon(0))]
+            let from = best
+                .as_ref()
+                .map(|b| b.0.clone())
+                .expect("stage 0 produced a best point");
+            vec![run_lbfgs(
+                &xk,
+                &yk,
+                &from,
+                config,
+                config.max_iters_polish,
+                Par::rayon(0),
+            )]
         };
         let mut stage_best: Option<(Vec<f64>, f64)> = None;
         let mut last_error = None;
@@ -414,7 +474,13 @@ pub(crate) fn fit(
     Ok(HyperFit {
         hyper: Hyperparameters::from_theta(&theta, config.noise_var_min),
         lml_std,
-        report: HyperReport { n_hyper: n_h, stages, evaluations, seconds: t0.elapsed().as_secs_f64(), max_jitter },
+        report: HyperReport {
+            n_hyper: n_h,
+            stages,
+            evaluations,
+            seconds: t0.elapsed().as_secs_f64(),
+            max_jitter,
+        },
     })
 }
 
@@ -424,9 +490,17 @@ mod tests {
 
     fn data(n: usize, seed: u64) -> (Points, Vec<f64>) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let x = Points::new((0..3).map(|_| (0..n).map(|_| rng.random_range(-1.5..1.5)).collect()).collect());
+        let x = Points::new(
+            (0..3)
+                .map(|_| (0..n).map(|_| rng.random_range(-1.5..1.5)).collect())
+                .collect(),
+        );
         let y = (0..n)
-            .map(|i| (x.cols[0][i] * 1.3).sin() + 0.5 * x.cols[1][i] * x.cols[2][i] + 0.1 * rng.random_range(-1.0..1.0))
+            .map(|i| {
+                (x.cols[0][i] * 1.3).sin()
+                    + 0.5 * x.cols[1][i] * x.cols[2][i]
+                    + 0.1 * rng.random_range(-1.0..1.0)
+            })
             .collect();
         (x, y)
     }
@@ -439,7 +513,9 @@ mod tests {
         let h = Hyperparameters::from_theta(theta, nmin);
         let (sf2, sn2) = (h.signal_var(), h.noise_var());
         let kf = |i: usize, j: usize| {
-            let r2: f64 = (0..d).map(|k| ((x.cols[k][i] - x.cols[k][j]) / h.length_scales[k]).powi(2)).sum();
+            let r2: f64 = (0..d)
+                .map(|k| ((x.cols[k][i] - x.cols[k][j]) / h.length_scales[k]).powi(2))
+                .sum();
             sf2 * (-0.5 * r2).exp()
         };
         use faer::linalg::solvers::{DenseSolveCore, Solve};
@@ -449,8 +525,11 @@ mod tests {
         let alpha = llt.solve(&yc);
         let kinv = llt.inverse();
         let logdet: f64 = (0..n).map(|i| llt.L()[(i, i)].ln()).sum::<f64>() * 2.0;
-        let lml = -0.5 * (0..n).map(|i| y[i] * alpha[(i, 0)]).sum::<f64>() - 0.5 * logdet - 0.5 * n as f64 * LN_2PI;
-        let w = faer::Mat::<f64>::from_fn(n, n, |i, j| alpha[(i, 0)] * alpha[(j, 0)] - kinv[(i, j)]);
+        let lml = -0.5 * (0..n).map(|i| y[i] * alpha[(i, 0)]).sum::<f64>()
+            - 0.5 * logdet
+            - 0.5 * n as f64 * LN_2PI;
+        let w =
+            faer::Mat::<f64>::from_fn(n, n, |i, j| alpha[(i, 0)] * alpha[(j, 0)] - kinv[(i, j)]);
         let half_tr = |dk: &dyn Fn(usize, usize) -> f64| {
             let mut s = 0.0;
             for i in 0..n {
@@ -462,10 +541,14 @@ mod tests {
         };
         let mut g = Vec::new();
         for k in 0..d {
-            g.push(half_tr(&|i, j| kf(i, j) * ((x.cols[k][i] - x.cols[k][j]) / h.length_scales[k]).powi(2)));
+            g.push(half_tr(&|i, j| {
+                kf(i, j) * ((x.cols[k][i] - x.cols[k][j]) / h.length_scales[k]).powi(2)
+            }));
         }
         g.push(half_tr(&|i, j| 2.0 * kf(i, j)));
-        g.push(half_tr(&|i, j| if i == j { 2.0 * (sn2 - nmin) } else { 0.0 }));
+        g.push(half_tr(&|i, j| {
+            if i == j { 2.0 * (sn2 - nmin) } else { 0.0 }
+        }));
         (lml, g)
     }
 
@@ -473,11 +556,20 @@ mod tests {
     fn lml_and_gradient_match_dense_reference_and_finite_differences() {
         let (x, y) = data(150, 2);
         let nmin = 1e-6;
-        let theta = Hyperparameters { length_scales: vec![0.8, 1.4, 2.0], signal_std: 0.9, noise_std: 0.2 }.to_theta(nmin);
+        let theta = Hyperparameters {
+            length_scales: vec![0.8, 1.4, 2.0],
+            signal_std: 0.9,
+            noise_std: 0.2,
+        }
+        .to_theta(nmin);
         let v = lml_and_grad(&x, &y, &theta, nmin, &JitterPolicy::default(), Par::Seq).unwrap();
         let (lml_ref, g_ref) = reference(&x, &y, &theta, nmin);
         // Same quantity by two routes; |lml| ~ 1e2, cond(K) ~ 1e3: 1e-9 relative is generous.
-        assert!((v.lml - lml_ref).abs() < 1e-9 * lml_ref.abs(), "{} vs {lml_ref}", v.lml);
+        assert!(
+            (v.lml - lml_ref).abs() < 1e-9 * lml_ref.abs(),
+            "{} vs {lml_ref}",
+            v.lml
+        );
         for (a, b) in v.grad.iter().zip(&g_ref) {
             assert!((a - b).abs() < 1e-8 * (1.0 + b.abs()), "grad {a} vs {b}");
         }
@@ -489,17 +581,30 @@ mod tests {
             tp[k] += h;
             let mut tm = theta.clone();
             tm[k] -= h;
-            let fp = lml_and_grad(&x, &y, &tp, nmin, &JitterPolicy::default(), Par::Seq).unwrap().lml;
-            let fm = lml_and_grad(&x, &y, &tm, nmin, &JitterPolicy::default(), Par::Seq).unwrap().lml;
+            let fp = lml_and_grad(&x, &y, &tp, nmin, &JitterPolicy::default(), Par::Seq)
+                .unwrap()
+                .lml;
+            let fm = lml_and_grad(&x, &y, &tm, nmin, &JitterPolicy::default(), Par::Seq)
+                .unwrap()
+                .lml;
             let fd = (fp - fm) / (2.0 * h);
-            assert!((fd - v.grad[k]).abs() < 1e-5 * (1.0 + fd.abs()), "theta[{k}]: fd {fd} vs {}", v.grad[k]);
+            assert!(
+                (fd - v.grad[k]).abs() < 1e-5 * (1.0 + fd.abs()),
+                "theta[{k}]: fd {fd} vs {}",
+                v.grad[k]
+            );
         }
     }
 
     #[test]
     fn search_improves_on_every_start_and_stages_nest() {
         let (x, y) = data(300, 4);
-        let config = GpConfig { screen_n: 50, max_hyper: 300, restarts: 2, ..GpConfig::default() };
+        let config = GpConfig {
+            screen_n: 50,
+            max_hyper: 300,
+            restarts: 2,
+            ..GpConfig::default()
+        };
         let order: Vec<usize> = (0..300).collect();
         let fit = fit(&x, &y, &order, &config, None, 1, "y").unwrap();
         let sizes: Vec<usize> = fit.report.stages.iter().map(|s| s.n).collect();
@@ -507,13 +612,30 @@ mod tests {
         assert_eq!(fit.report.stages[0].starts.len(), 3);
         // The optimum must beat the default start evaluated on the same final subset.
         let start = starting_points(3, 0, 0, config.noise_var_min).remove(0);
-        let at_start = lml_and_grad(&x, &y, &start, config.noise_var_min, &JitterPolicy::default(), Par::Seq).unwrap();
-        assert!(fit.lml_std > at_start.lml, "{} <= {}", fit.lml_std, at_start.lml);
+        let at_start = lml_and_grad(
+            &x,
+            &y,
+            &start,
+            config.noise_var_min,
+            &JitterPolicy::default(),
+            Par::Seq,
+        )
+        .unwrap();
+        assert!(
+            fit.lml_std > at_start.lml,
+            "{} <= {}",
+            fit.lml_std,
+            at_start.lml
+        );
         // And be a stationary point: per-point gradient norm at the tolerance scale.
         let last = &fit.report.stages.last().unwrap().starts[0];
         assert!(last.grad_norm < 1e-3, "{last:?}");
         // Noise recovered: the data have uniform noise of std 0.1/sqrt(3) ~ 0.058 on outputs
         // of std ~0.8 (standardisation is the caller's job here, so units are the data's).
-        assert!(fit.hyper.noise_std > 0.03 && fit.hyper.noise_std < 0.09, "{:?}", fit.hyper);
+        assert!(
+            fit.hyper.noise_std > 0.03 && fit.hyper.noise_std < 0.09,
+            "{:?}",
+            fit.hyper
+        );
     }
 }

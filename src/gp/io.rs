@@ -81,7 +81,9 @@ impl GpModel {
                     y_mean: o.y_mean,
                     y_std: o.y_std,
                     hyperparameters: o.hyper.clone(),
-                    hyperparameters_original_units: o.hyper.to_original_units(&self.scaling.std, o.y_std),
+                    hyperparameters_original_units: o
+                        .hyper
+                        .to_original_units(&self.scaling.std, o.y_std),
                     log_marginal_likelihood: o.log_marginal_likelihood,
                     alpha: o.alpha.clone(),
                     variance_pivots: o.variance.pivots.clone(),
@@ -97,7 +99,12 @@ impl GpModel {
     /// Reads a model and checks that its features are `expected_features`, in that order.
     pub fn load(path: &Path, expected_features: &[&str]) -> Result<GpModel, GpError> {
         let (model, _) = Self::load_with_header(path)?;
-        if model.feature_names.iter().map(String::as_str).ne(expected_features.iter().copied()) {
+        if model
+            .feature_names
+            .iter()
+            .map(String::as_str)
+            .ne(expected_features.iter().copied())
+        {
             return Err(GpError::FeatureMismatch {
                 path: path.to_path_buf(),
                 expected: expected_features.join(","),
@@ -110,20 +117,33 @@ impl GpModel {
     /// Reads a model whatever its features, with its header.
     pub fn load_with_header(path: &Path) -> Result<(GpModel, Header), GpError> {
         let (header, f): (Header, ModelFile) = artefact::read_json(path, SCHEMA, VERSION)?;
-        let corrupt = |message: String| GpError::CorruptModel { path: path.to_path_buf(), message };
+        let corrupt = |message: String| GpError::CorruptModel {
+            path: path.to_path_buf(),
+            message,
+        };
         let d = f.feature_names.len();
         let n = f.n_train;
         if d == 0 || d > super::kernel::MAX_DIM {
-            return Err(corrupt(format!("{d} features (1..={} allowed)", super::kernel::MAX_DIM)));
+            return Err(corrupt(format!(
+                "{d} features (1..={} allowed)",
+                super::kernel::MAX_DIM
+            )));
         }
-        if f.feature_mean.len() != d || f.feature_std.len() != d || f.train_features_standardised.len() != d {
-            return Err(corrupt("standardisation or training inputs do not match `feature_names`".into()));
+        if f.feature_mean.len() != d
+            || f.feature_std.len() != d
+            || f.train_features_standardised.len() != d
+        {
+            return Err(corrupt(
+                "standardisation or training inputs do not match `feature_names`".into(),
+            ));
         }
         if f.feature_std.iter().any(|s| !(*s > 0.0 && s.is_finite())) {
             return Err(corrupt("`feature_std` must be positive".into()));
         }
         if n == 0 || f.train_features_standardised.iter().any(|c| c.len() != n) {
-            return Err(corrupt(format!("training inputs must have `n_train` = {n} rows")));
+            return Err(corrupt(format!(
+                "training inputs must have `n_train` = {n} rows"
+            )));
         }
         if f.outputs.is_empty() {
             return Err(corrupt("no outputs".into()));
@@ -132,15 +152,32 @@ impl GpModel {
         for o in f.outputs {
             let m = o.variance_pivots.len();
             let bad_hyper = o.hyperparameters.length_scales.len() != d
-                || o.hyperparameters.length_scales.iter().chain([&o.hyperparameters.signal_std, &o.hyperparameters.noise_std]).any(|v| !(*v > 0.0 && v.is_finite()));
+                || o.hyperparameters
+                    .length_scales
+                    .iter()
+                    .chain([&o.hyperparameters.signal_std, &o.hyperparameters.noise_std])
+                    .any(|v| !(*v > 0.0 && v.is_finite()));
             if bad_hyper || !(o.y_std > 0.0) {
-                return Err(corrupt(format!("output `{}`: hyperparameters or `y_std` invalid", o.name)));
+                return Err(corrupt(format!(
+                    "output `{}`: hyperparameters or `y_std` invalid",
+                    o.name
+                )));
             }
             if o.alpha.len() != n {
-                return Err(corrupt(format!("output `{}`: `alpha` has {} entries, expected {n}", o.name, o.alpha.len())));
+                return Err(corrupt(format!(
+                    "output `{}`: `alpha` has {} entries, expected {n}",
+                    o.name,
+                    o.alpha.len()
+                )));
             }
-            if o.variance_pivots.iter().any(|&p| p >= n) || (m > 0 && o.variance_factor.len() % m != 0) || (m == 0 && !o.variance_factor.is_empty()) {
-                return Err(corrupt(format!("output `{}`: variance factor does not match its pivots", o.name)));
+            if o.variance_pivots.iter().any(|&p| p >= n)
+                || (m > 0 && o.variance_factor.len() % m != 0)
+                || (m == 0 && !o.variance_factor.is_empty())
+            {
+                return Err(corrupt(format!(
+                    "output `{}`: variance factor does not match its pivots",
+                    o.name
+                )));
             }
             outputs.push(OutputGp {
                 name: o.name,
@@ -149,14 +186,20 @@ impl GpModel {
                 hyper: o.hyperparameters,
                 log_marginal_likelihood: o.log_marginal_likelihood,
                 alpha: o.alpha,
-                variance: VarianceFactor { pivots: o.variance_pivots, h: o.variance_factor },
+                variance: VarianceFactor {
+                    pivots: o.variance_pivots,
+                    h: o.variance_factor,
+                },
                 posterior: o.posterior,
             });
         }
         let dense = vec![None; outputs.len()];
         let model = GpModel::from_parts(
             f.feature_names,
-            Scaling { mean: f.feature_mean, std: f.feature_std },
+            Scaling {
+                mean: f.feature_mean,
+                std: f.feature_std,
+            },
             Points::new(f.train_features_standardised),
             outputs,
             dense,
@@ -165,6 +208,93 @@ impl GpModel {
         );
         Ok((model, header))
     }
+}
+
+/// Columns of a data table, read for a GP.
+#[derive(Debug, Clone, PartialEq)]
+pub struct GpTable {
+    /// One column per requested feature.
+    pub features: Vec<Vec<f64>>,
+    /// One column per requested output (empty when none were asked for).
+    pub outputs: Vec<Vec<f64>>,
+    /// The `lap` column, when the table has one.
+    pub lap: Option<Vec<i64>>,
+    /// Arc length `s` (m), when the table has it (for plots along the lap).
+    pub s: Option<Vec<f64>>,
+    /// Rows.
+    pub n: usize,
+}
+
+impl GpTable {
+    /// The rows at `idx`, in that order.
+    pub fn select(&self, idx: &[usize]) -> GpTable {
+        let pick = |c: &Vec<f64>| idx.iter().map(|&i| c[i]).collect::<Vec<f64>>();
+        GpTable {
+            features: self.features.iter().map(pick).collect(),
+            outputs: self.outputs.iter().map(pick).collect(),
+            lap: self
+                .lap
+                .as_ref()
+                .map(|l| idx.iter().map(|&i| l[i]).collect()),
+            s: self.s.as_ref().map(pick),
+            n: idx.len(),
+        }
+    }
+}
+
+/// Reads `features` and `outputs` (exact column names) from a CSV or Parquet table, plus
+/// `lap` and `s` when present. Missing columns and non-finite values are errors naming the
+/// file, the column and the row.
+pub fn read_table(
+    path: &Path,
+    features: &[String],
+    outputs: &[String],
+) -> Result<GpTable, GpError> {
+    use crate::report::{ReportError, table};
+    let df = table::read_table(path)?;
+    let read = |name: &str, hint: &str| -> Result<Vec<f64>, GpError> {
+        let v = table::column_f64(&df, path, name, hint)?;
+        if let Some((row, x)) = v.iter().enumerate().find(|(_, x)| !x.is_finite()) {
+            return Err(ReportError::BadValue {
+                path: path.to_path_buf(),
+                column: name.to_string(),
+                row,
+                message: format!("value {x} is not finite: drop or repair the row"),
+            }
+            .into());
+        }
+        Ok(v)
+    };
+    let features = features
+        .iter()
+        .map(|f| read(f, "pass `--features` with columns of this table"))
+        .collect::<Result<Vec<_>, _>>()?;
+    let outputs = outputs
+        .iter()
+        .map(|o| {
+            read(
+                o,
+                "pass `--outputs` (and `--target`) naming columns of this table",
+            )
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let lap = if table::has_column(&df, "lap") {
+        Some(table::column_i64(&df, path, "lap", "")?)
+    } else {
+        None
+    };
+    let s = if table::has_column(&df, "s") {
+        Some(table::column_f64(&df, path, "s", "")?)
+    } else {
+        None
+    };
+    Ok(GpTable {
+        features,
+        outputs,
+        lap,
+        s,
+        n: df.height(),
+    })
 }
 
 #[cfg(test)]
@@ -179,12 +309,51 @@ mod tests {
         let y0: Vec<f64> = x0.iter().map(|v| v.sin()).collect();
         let y1: Vec<f64> = x0.iter().zip(&x1).map(|(a, b)| a * 0.3 - b * 0.1).collect();
         let h = vec![
-            Hyperparameters { length_scales: vec![0.5, 3.0], signal_std: 1.0, noise_std: 0.1 },
-            Hyperparameters { length_scales: vec![2.0, 5.0], signal_std: 0.5, noise_std: 0.05 },
+            Hyperparameters {
+                length_scales: vec![0.5, 3.0],
+                signal_std: 1.0,
+                noise_std: 0.1,
+            },
+            Hyperparameters {
+                length_scales: vec![2.0, 5.0],
+                signal_std: 0.5,
+                noise_std: 0.05,
+            },
         ];
-        GpModel::condition(&[x0, x1], &[y0, y1], &GpNames::new(&["vy", "steer"], &["dvy", "dyaw_rate"]), &h, &GpConfig::default())
-            .unwrap()
-            .0
+        GpModel::condition(
+            &[x0, x1],
+            &[y0, y1],
+            &GpNames::new(&["vy", "steer"], &["dvy", "dyaw_rate"]),
+            &h,
+            &GpConfig::default(),
+        )
+        .unwrap()
+        .0
+    }
+
+    #[test]
+    fn table_reading_names_missing_columns_and_bad_values() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.csv");
+        std::fs::write(
+            &p,
+            "# schema: x\nvy,steer,plan_dvy,lap\n0.1,0.0,1.0,1\n0.2,0.1,NaN,2\n",
+        )
+        .unwrap();
+        let s = |v: &[&str]| v.iter().map(|x| x.to_string()).collect::<Vec<_>>();
+        let e = read_table(&p, &s(&["vy", "yaw_rate"]), &[]).unwrap_err();
+        assert!(
+            e.to_string().contains("no column `yaw_rate`") && e.to_string().contains("--features"),
+            "{e}"
+        );
+        let e = read_table(&p, &s(&["vy"]), &s(&["plan_dvy"])).unwrap_err();
+        assert!(
+            e.to_string().contains("`plan_dvy`, row 1") && e.to_string().contains("not finite"),
+            "{e}"
+        );
+        let t = read_table(&p, &s(&["vy", "steer"]), &[]).unwrap();
+        assert_eq!(t.lap, Some(vec![1, 2]));
+        assert_eq!(t.select(&[1]).features, vec![vec![0.2], vec![0.1]]);
     }
 
     #[test]
@@ -192,8 +361,12 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.gp");
         let mut model = small_model();
-        model.metadata.insert("holdout_laps".into(), serde_json::json!([7, 8]));
-        model.save(&path, Header::new("ignored", 0).with_config(model.config())).unwrap();
+        model
+            .metadata
+            .insert("holdout_laps".into(), serde_json::json!([7, 8]));
+        model
+            .save(&path, Header::new("ignored", 0).with_config(model.config()))
+            .unwrap();
         let back = GpModel::load(&path, &["vy", "steer"]).unwrap();
         assert_eq!(back.metadata, model.metadata);
         assert_eq!(back.output_names(), vec!["dvy", "dyaw_rate"]);
@@ -208,7 +381,9 @@ mod tests {
     fn refuses_wrong_features_newer_versions_and_other_schemas() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("m.gp");
-        small_model().save(&path, Header::new(SCHEMA, VERSION)).unwrap();
+        small_model()
+            .save(&path, Header::new(SCHEMA, VERSION))
+            .unwrap();
         let e = GpModel::load(&path, &["steer", "vy"]).unwrap_err();
         assert!(matches!(e, GpError::FeatureMismatch { .. }), "{e}");
         assert!(e.to_string().contains("vy,steer"), "{e}");
@@ -217,12 +392,28 @@ mod tests {
         let newer = text.replacen("\"version\": 1", "\"version\": 2", 1);
         std::fs::write(&path, newer).unwrap();
         let e = GpModel::load(&path, &["vy", "steer"]).unwrap_err();
-        assert!(matches!(e, GpError::Artefact(artefact::ArtefactError::TooNew { found: 2, max: 1, .. })), "{e}");
+        assert!(
+            matches!(
+                e,
+                GpError::Artefact(artefact::ArtefactError::TooNew {
+                    found: 2,
+                    max: 1,
+                    ..
+                })
+            ),
+            "{e}"
+        );
 
         let other = text.replacen(SCHEMA, "pitwall.sysid.params", 1);
         std::fs::write(&path, other).unwrap();
         let e = GpModel::load(&path, &["vy", "steer"]).unwrap_err();
-        assert!(matches!(e, GpError::Artefact(artefact::ArtefactError::WrongSchema { .. })), "{e}");
+        assert!(
+            matches!(
+                e,
+                GpError::Artefact(artefact::ArtefactError::WrongSchema { .. })
+            ),
+            "{e}"
+        );
 
         // A truncated weight vector is caught, not used.
         let mut v: serde_json::Value = serde_json::from_str(&text).unwrap();

@@ -54,7 +54,12 @@ impl Hyperparameters {
     pub fn to_original_units(&self, feature_std: &[f64], output_std: f64) -> Self {
         assert_eq!(feature_std.len(), self.length_scales.len());
         Self {
-            length_scales: self.length_scales.iter().zip(feature_std).map(|(l, s)| l * s).collect(),
+            length_scales: self
+                .length_scales
+                .iter()
+                .zip(feature_std)
+                .map(|(l, s)| l * s)
+                .collect(),
             signal_std: self.signal_std * output_std,
             noise_std: self.noise_std * output_std,
         }
@@ -64,7 +69,12 @@ impl Hyperparameters {
     pub fn from_original_units(&self, feature_std: &[f64], output_std: f64) -> Self {
         assert_eq!(feature_std.len(), self.length_scales.len());
         Self {
-            length_scales: self.length_scales.iter().zip(feature_std).map(|(l, s)| l / s).collect(),
+            length_scales: self
+                .length_scales
+                .iter()
+                .zip(feature_std)
+                .map(|(l, s)| l / s)
+                .collect(),
             signal_std: self.signal_std / output_std,
             noise_std: self.noise_std / output_std,
         }
@@ -100,9 +110,15 @@ pub(crate) struct Points {
 
 impl Points {
     pub fn new(cols: Vec<Vec<f64>>) -> Self {
-        assert!(!cols.is_empty() && cols.len() <= MAX_DIM, "1..={MAX_DIM} features");
+        assert!(
+            !cols.is_empty() && cols.len() <= MAX_DIM,
+            "1..={MAX_DIM} features"
+        );
         let n = cols[0].len();
-        assert!(cols.iter().all(|c| c.len() == n), "feature columns differ in length");
+        assert!(
+            cols.iter().all(|c| c.len() == n),
+            "feature columns differ in length"
+        );
         Self { cols }
     }
 
@@ -130,7 +146,11 @@ impl Points {
     /// The points at `idx`, in that order.
     pub fn subset(&self, idx: &[usize]) -> Self {
         Self {
-            cols: self.cols.iter().map(|c| idx.iter().map(|&i| c[i]).collect()).collect(),
+            cols: self
+                .cols
+                .iter()
+                .map(|c| idx.iter().map(|&i| c[i]).collect())
+                .collect(),
         }
     }
 
@@ -190,7 +210,12 @@ pub(crate) fn exp_neg_impl<const FMA: bool>(x: f64) -> f64 {
 
 /// `-0.5 * |a - x_j|^2` for `j = start .. start + out.len()`.
 #[inline(always)]
-fn neg_half_sqdist<const FMA: bool>(a: &[f64; MAX_DIM], pts: &Points, start: usize, out: &mut [f64]) {
+fn neg_half_sqdist<const FMA: bool>(
+    a: &[f64; MAX_DIM],
+    pts: &Points,
+    start: usize,
+    out: &mut [f64],
+) {
     let len = out.len();
     out.fill(0.0);
     for (col, &ad) in pts.cols.iter().zip(a.iter()) {
@@ -207,7 +232,13 @@ fn neg_half_sqdist<const FMA: bool>(a: &[f64; MAX_DIM], pts: &Points, start: usi
 
 /// `out[j] = sf2 * exp(-0.5 |a - x_{start+j}|^2)`, in chunks that stay in L1.
 #[inline(always)]
-fn kernel_row_impl<const FMA: bool>(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, out: &mut [f64]) {
+fn kernel_row_impl<const FMA: bool>(
+    a: &[f64; MAX_DIM],
+    pts: &Points,
+    start: usize,
+    sf2: f64,
+    out: &mut [f64],
+) {
     for (c, chunk) in out.chunks_mut(TILE).enumerate() {
         neg_half_sqdist::<FMA>(a, pts, start + c * TILE, chunk);
         for v in chunk.iter_mut() {
@@ -236,7 +267,13 @@ fn dot_impl<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
 
 /// `sum_j k(a, x_{start+j}) v[j]`.
 #[inline(always)]
-fn kernel_dot_impl<const FMA: bool>(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, v: &[f64]) -> f64 {
+fn kernel_dot_impl<const FMA: bool>(
+    a: &[f64; MAX_DIM],
+    pts: &Points,
+    start: usize,
+    sf2: f64,
+    v: &[f64],
+) -> f64 {
     let mut buf = [0.0f64; TILE];
     let mut s = 0.0;
     for (c, vc) in v.chunks(TILE).enumerate() {
@@ -291,7 +328,9 @@ pub(crate) fn simd_level() -> SimdLevel {
             {
                 return SimdLevel::Avx512;
             }
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            if std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+            {
                 return SimdLevel::Avx2;
             }
         }
@@ -402,7 +441,14 @@ mod tests {
             xs.push(x);
             x += 0.000_713_1;
         }
-        xs.extend([0.0, -0.0, -1e-300, -1e-17, -0.5 * std::f64::consts::LN_2, EXP_MIN_ARG]);
+        xs.extend([
+            0.0,
+            -0.0,
+            -1e-300,
+            -1e-17,
+            -0.5 * std::f64::consts::LN_2,
+            EXP_MIN_ARG,
+        ]);
         for &x in &xs {
             let e = x.exp();
             worst[0] = worst[0].max(ulps(exp_neg_impl::<false>(x), e));
@@ -410,8 +456,16 @@ mod tests {
             dispatched.push(x);
         }
         exp_neg_in_place(&mut dispatched);
-        let worst_dispatched = xs.iter().zip(&dispatched).map(|(x, d)| ulps(*d, x.exp())).max().unwrap();
-        assert!(worst[0] <= 2 && worst[1] <= 2 && worst_dispatched <= 2, "{worst:?} {worst_dispatched}");
+        let worst_dispatched = xs
+            .iter()
+            .zip(&dispatched)
+            .map(|(x, d)| ulps(*d, x.exp()))
+            .max()
+            .unwrap();
+        assert!(
+            worst[0] <= 2 && worst[1] <= 2 && worst_dispatched <= 2,
+            "{worst:?} {worst_dispatched}"
+        );
         assert_eq!(exp_neg(0.0), 1.0);
         assert_eq!(exp_neg(-800.0), 0.0);
         assert_eq!(exp_neg(f64::NEG_INFINITY), 0.0);
@@ -420,7 +474,11 @@ mod tests {
     fn sample_points(n: usize, d: usize, seed: u64) -> Points {
         use rand::{Rng, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        Points::new((0..d).map(|_| (0..n).map(|_| rng.random_range(-2.0..2.0)).collect()).collect())
+        Points::new(
+            (0..d)
+                .map(|_| (0..n).map(|_| rng.random_range(-2.0..2.0)).collect())
+                .collect(),
+        )
     }
 
     #[test]
@@ -441,10 +499,18 @@ mod tests {
         for (j, (r, d)) in row.iter().zip(&direct[start..]).enumerate() {
             // exp's 2 ulp, plus the rounding of x = -r^2/2 (a few ulp of |x|), which exp
             // turns into a relative error of |x| times that.
-            let x: f64 = -0.5 * (0..3).map(|k| (pts.cols[k][start + j] - a[k]).powi(2)).sum::<f64>();
-            assert!((r - d).abs() <= (2.0 + 4.0 * x.abs()) * f64::EPSILON * d.abs(), "{r} vs {d}");
+            let x: f64 = -0.5
+                * (0..3)
+                    .map(|k| (pts.cols[k][start + j] - a[k]).powi(2))
+                    .sum::<f64>();
+            assert!(
+                (r - d).abs() <= (2.0 + 4.0 * x.abs()) * f64::EPSILON * d.abs(),
+                "{r} vs {d}"
+            );
         }
-        let v: Vec<f64> = (0..pts.n() - start).map(|j| (j as f64 * 0.37).sin()).collect();
+        let v: Vec<f64> = (0..pts.n() - start)
+            .map(|j| (j as f64 * 0.37).sin())
+            .collect();
         let want: f64 = direct[start..].iter().zip(&v).map(|(k, v)| k * v).sum();
         let got = kernel_dot(&a, &pts, start, sf2, &v);
         // Sum of 697 terms of size <= 1.7: 1e-12 absolute is ~1000 ulp of the sum's scale.
@@ -461,7 +527,11 @@ mod tests {
 
     #[test]
     fn hyperparameter_coordinates_round_trip() {
-        let h = Hyperparameters { length_scales: vec![0.5, 2.0], signal_std: 1.3, noise_std: 0.1 };
+        let h = Hyperparameters {
+            length_scales: vec![0.5, 2.0],
+            signal_std: 1.3,
+            noise_std: 0.1,
+        };
         let t = h.to_theta(1e-6);
         let back = Hyperparameters::from_theta(&t, 1e-6);
         for (a, b) in h.length_scales.iter().zip(&back.length_scales) {

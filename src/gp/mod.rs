@@ -75,7 +75,11 @@ pub struct JitterPolicy {
 
 impl Default for JitterPolicy {
     fn default() -> Self {
-        Self { start_rel: 1e-10, factor: 10.0, max_rel: 1e-4 }
+        Self {
+            start_rel: 1e-10,
+            factor: 10.0,
+            max_rel: 1e-4,
+        }
     }
 }
 
@@ -165,7 +169,12 @@ impl Default for GpConfig {
 impl GpConfig {
     /// Checks every setting's range.
     pub fn validate(&self) -> Result<(), GpError> {
-        let bad = |field: &'static str, message: &str| Err(GpError::InvalidConfig { field, message: message.into() });
+        let bad = |field: &'static str, message: &str| {
+            Err(GpError::InvalidConfig {
+                field,
+                message: message.into(),
+            })
+        };
         if self.max_hyper < 2 {
             return bad("max_hyper", "must be at least 2 (the paper uses 4000)");
         }
@@ -176,10 +185,16 @@ impl GpConfig {
             return bad("max_iters_screen", "iteration limits must be positive");
         }
         if !(self.tol_grad > 0.0) || !(self.tol_cost >= 0.0) {
-            return bad("tol_grad", "tolerances must be positive (tol_grad) and non-negative (tol_cost)");
+            return bad(
+                "tol_grad",
+                "tolerances must be positive (tol_grad) and non-negative (tol_cost)",
+            );
         }
         if !(self.noise_var_min > 0.0 && self.noise_var_min < 1.0) {
-            return bad("noise_var_min", "must be in (0, 1) standardised units (default 1e-6)");
+            return bad(
+                "noise_var_min",
+                "must be in (0, 1) standardised units (default 1e-6)",
+            );
         }
         if !(self.max_dense_gib > 0.0) {
             return bad("max_dense_gib", "must be positive");
@@ -187,8 +202,13 @@ impl GpConfig {
         if !(self.cg_tol_rel > 0.0 && self.cg_tol_rel < 1.0) || self.cg_max_iters == 0 {
             return bad("cg_tol_rel", "must be in (0, 1) with cg_max_iters >= 1");
         }
-        if !(self.lowrank_tol_rel >= 0.0 && self.lowrank_tol_rel < 1.0) || self.lowrank_max_rank == 0 {
-            return bad("lowrank_tol_rel", "must be in [0, 1) with lowrank_max_rank >= 1");
+        if !(self.lowrank_tol_rel >= 0.0 && self.lowrank_tol_rel < 1.0)
+            || self.lowrank_max_rank == 0
+        {
+            return bad(
+                "lowrank_tol_rel",
+                "must be in [0, 1) with lowrank_max_rank >= 1",
+            );
         }
         if self.pivot_pool == 0 {
             return bad("pivot_pool", "must be at least 1");
@@ -198,7 +218,10 @@ impl GpConfig {
         }
         let j = &self.jitter;
         if !(j.start_rel > 0.0 && j.factor > 1.0 && j.max_rel >= j.start_rel) {
-            return bad("jitter", "need start_rel > 0, factor > 1 and max_rel >= start_rel");
+            return bad(
+                "jitter",
+                "need start_rel > 0, factor > 1 and max_rel >= start_rel",
+            );
         }
         if self.min_rows == 0 {
             return bad("min_rows", "must be at least 1");
@@ -314,42 +337,94 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
 }
 
 #[track_caller]
-fn check_columns(features: &[Vec<f64>], outputs: &[Vec<f64>], names: &GpNames, config: &GpConfig) -> Result<usize, GpError> {
-    assert_eq!(features.len(), names.features.len(), "one name per feature column");
-    assert_eq!(outputs.len(), names.outputs.len(), "one name per output column");
-    assert!(!features.is_empty() && !outputs.is_empty(), "at least one feature and one output");
+fn check_columns(
+    features: &[Vec<f64>],
+    outputs: &[Vec<f64>],
+    names: &GpNames,
+    config: &GpConfig,
+) -> Result<usize, GpError> {
+    assert_eq!(
+        features.len(),
+        names.features.len(),
+        "one name per feature column"
+    );
+    assert_eq!(
+        outputs.len(),
+        names.outputs.len(),
+        "one name per output column"
+    );
+    assert!(
+        !features.is_empty() && !outputs.is_empty(),
+        "at least one feature and one output"
+    );
     let n = features[0].len();
-    assert!(features.iter().chain(outputs).all(|c| c.len() == n), "columns of equal length");
+    assert!(
+        features.iter().chain(outputs).all(|c| c.len() == n),
+        "columns of equal length"
+    );
     if features.len() > MAX_DIM {
         return Err(GpError::InvalidConfig {
             field: "features",
-            message: format!("{} features; at most {MAX_DIM} are supported: select fewer", features.len()),
+            message: format!(
+                "{} features; at most {MAX_DIM} are supported: select fewer",
+                features.len()
+            ),
         });
     }
     let mut seen = std::collections::BTreeSet::new();
     for name in names.features.iter().chain(&names.outputs) {
         if !seen.insert(name) {
-            return Err(GpError::InvalidConfig { field: "names", message: format!("column `{name}` is listed twice") });
+            return Err(GpError::InvalidConfig {
+                field: "names",
+                message: format!("column `{name}` is listed twice"),
+            });
         }
     }
     if n < config.min_rows {
-        return Err(GpError::TooFewRows { context: "training data".into(), rows: n, min: config.min_rows });
+        return Err(GpError::TooFewRows {
+            context: "training data".into(),
+            rows: n,
+            min: config.min_rows,
+        });
     }
-    for (col, name) in features.iter().zip(&names.features).chain(outputs.iter().zip(&names.outputs)) {
+    for (col, name) in features
+        .iter()
+        .zip(&names.features)
+        .chain(outputs.iter().zip(&names.outputs))
+    {
         if let Some((row, &value)) = col.iter().enumerate().find(|(_, v)| !v.is_finite()) {
-            return Err(GpError::NonFinite { context: "training data".into(), column: name.clone(), row, value });
+            return Err(GpError::NonFinite {
+                context: "training data".into(),
+                column: name.clone(),
+                row,
+                value,
+            });
         }
     }
     Ok(n)
 }
 
-fn prepare(features: &[Vec<f64>], outputs: &[Vec<f64>], names: &GpNames, config: &GpConfig, scaling: Option<&Scaling>, y_scaling: Option<Vec<(f64, f64)>>) -> Result<Prepared, GpError> {
+fn prepare(
+    features: &[Vec<f64>],
+    outputs: &[Vec<f64>],
+    names: &GpNames,
+    config: &GpConfig,
+    scaling: Option<&Scaling>,
+    y_scaling: Option<Vec<(f64, f64)>>,
+) -> Result<Prepared, GpError> {
     check_columns(features, outputs, names, config)?;
-    let constant = |name: &str, value: f64| GpError::Constant { context: "training data".into(), column: name.to_string(), value };
+    let constant = |name: &str, value: f64| GpError::Constant {
+        context: "training data".into(),
+        column: name.to_string(),
+        value,
+    };
     let scaling = match scaling {
         Some(s) => s.clone(),
         None if config.standardise => {
-            let mut s = Scaling { mean: vec![], std: vec![] };
+            let mut s = Scaling {
+                mean: vec![],
+                std: vec![],
+            };
             for (c, name) in features.iter().zip(&names.features) {
                 let (m, sd) = mean_std(c);
                 if !(sd > 1e-12 * m.abs().max(1e-300)) {
@@ -360,7 +435,10 @@ fn prepare(features: &[Vec<f64>], outputs: &[Vec<f64>], names: &GpNames, config:
             }
             s
         }
-        None => Scaling { mean: vec![0.0; features.len()], std: vec![1.0; features.len()] },
+        None => Scaling {
+            mean: vec![0.0; features.len()],
+            std: vec![1.0; features.len()],
+        },
     };
     let y_scaling = match y_scaling {
         Some(v) => v,
@@ -384,7 +462,11 @@ fn prepare(features: &[Vec<f64>], outputs: &[Vec<f64>], names: &GpNames, config:
         features
             .iter()
             .enumerate()
-            .map(|(d, c)| c.iter().map(|v| (v - scaling.mean[d]) / scaling.std[d]).collect())
+            .map(|(d, c)| {
+                c.iter()
+                    .map(|v| (v - scaling.mean[d]) / scaling.std[d])
+                    .collect()
+            })
             .collect(),
     );
     let y = outputs
@@ -392,7 +474,12 @@ fn prepare(features: &[Vec<f64>], outputs: &[Vec<f64>], names: &GpNames, config:
         .zip(&y_scaling)
         .map(|(c, (m, s))| c.iter().map(|v| (v - m) / s).collect())
         .collect();
-    Ok(Prepared { x, y, scaling, y_scaling })
+    Ok(Prepared {
+        x,
+        y,
+        scaling,
+        y_scaling,
+    })
 }
 
 /// The seeded order of the training points: its prefixes are the hyperparameter subsets and
@@ -418,16 +505,38 @@ impl GpModel {
     ///
     /// `features[d]` is the column of feature `d` and `outputs[o]` that of output `o` (all of
     /// equal length); `names` names them in the same order.
-    pub fn fit(features: &[Vec<f64>], outputs: &[Vec<f64>], names: &GpNames, config: &GpConfig) -> Result<(GpModel, FitReport), GpError> {
+    pub fn fit(
+        features: &[Vec<f64>],
+        outputs: &[Vec<f64>],
+        names: &GpNames,
+        config: &GpConfig,
+    ) -> Result<(GpModel, FitReport), GpError> {
+        Self::fit_with_progress(features, outputs, names, config, &|_| {})
+    }
+
+    /// [`GpModel::fit`] calling `progress` before each stage ("`dvy`: hyperparameters",
+    /// "`dvy`: posterior"; two calls per output), e.g. to move a progress bar.
+    pub fn fit_with_progress(
+        features: &[Vec<f64>],
+        outputs: &[Vec<f64>],
+        names: &GpNames,
+        config: &GpConfig,
+        progress: &dyn Fn(&str),
+    ) -> Result<(GpModel, FitReport), GpError> {
         config.validate()?;
         let data = prepare(features, outputs, names, config, None, None)?;
-        Self::build(data, names, config, HyperSource::Search, None)
+        Self::build(data, names, config, HyperSource::Search, None, progress)
     }
 
     /// Like [`GpModel::fit`] on new data, but the hyperparameter search starts from this
     /// model's hyperparameters (converted to the new data's standardisation) instead of the
     /// default and random starts. Names come from this model.
-    pub fn fit_warm(&self, features: &[Vec<f64>], outputs: &[Vec<f64>], config: &GpConfig) -> Result<(GpModel, FitReport), GpError> {
+    pub fn fit_warm(
+        &self,
+        features: &[Vec<f64>],
+        outputs: &[Vec<f64>],
+        config: &GpConfig,
+    ) -> Result<(GpModel, FitReport), GpError> {
         config.validate()?;
         let names = self.names();
         let data = prepare(features, outputs, &names, config, None, None)?;
@@ -436,10 +545,12 @@ impl GpModel {
             .iter()
             .zip(&data.y_scaling)
             .map(|(o, (_, ys))| {
-                o.hyper.to_original_units(&self.scaling.std, o.y_std).from_original_units(&data.scaling.std, *ys)
+                o.hyper
+                    .to_original_units(&self.scaling.std, o.y_std)
+                    .from_original_units(&data.scaling.std, *ys)
             })
             .collect();
-        Self::build(data, &names, config, HyperSource::Warm(warm), None)
+        Self::build(data, &names, config, HyperSource::Warm(warm), None, &|_| {})
     }
 
     /// A posterior with given hyperparameters (data units, one per output), no search.
@@ -451,7 +562,11 @@ impl GpModel {
         config: &GpConfig,
     ) -> Result<(GpModel, FitReport), GpError> {
         config.validate()?;
-        assert_eq!(hyperparameters.len(), outputs.len(), "one set of hyperparameters per output");
+        assert_eq!(
+            hyperparameters.len(),
+            outputs.len(),
+            "one set of hyperparameters per output"
+        );
         let data = prepare(features, outputs, names, config, None, None)?;
         let std: Vec<Hyperparameters> = hyperparameters
             .iter()
@@ -459,7 +574,14 @@ impl GpModel {
             .map(|(h, (_, ys))| h.from_original_units(&data.scaling.std, *ys))
             .collect();
         let lml = vec![None; std.len()];
-        Self::build(data, names, config, HyperSource::Fixed(&std, lml), None)
+        Self::build(
+            data,
+            names,
+            config,
+            HyperSource::Fixed(&std, lml),
+            None,
+            &|_| {},
+        )
     }
 
     /// A new posterior on `features`/`outputs` (all data, typically the old plus new laps)
@@ -471,20 +593,41 @@ impl GpModel {
     /// weights padded with zeros, so the initial residual is only the new points' prediction
     /// error. This is the choice for the lap-by-lap experiment (about 18 000 points): no
     /// $n^3$ work at all; see `cargo bench --bench gp` for the measured time.
-    pub fn refit_posterior(&self, features: &[Vec<f64>], outputs: &[Vec<f64>]) -> Result<(GpModel, FitReport), GpError> {
+    pub fn refit_posterior(
+        &self,
+        features: &[Vec<f64>],
+        outputs: &[Vec<f64>],
+    ) -> Result<(GpModel, FitReport), GpError> {
         self.refit_posterior_with(features, outputs, &self.config)
     }
 
     /// [`GpModel::refit_posterior`] with other solver settings.
-    pub fn refit_posterior_with(&self, features: &[Vec<f64>], outputs: &[Vec<f64>], config: &GpConfig) -> Result<(GpModel, FitReport), GpError> {
+    pub fn refit_posterior_with(
+        &self,
+        features: &[Vec<f64>],
+        outputs: &[Vec<f64>],
+        config: &GpConfig,
+    ) -> Result<(GpModel, FitReport), GpError> {
         config.validate()?;
         let names = self.names();
         let y_scaling = self.outputs.iter().map(|o| (o.y_mean, o.y_std)).collect();
-        let data = prepare(features, outputs, &names, config, Some(&self.scaling), Some(y_scaling))?;
+        let data = prepare(
+            features,
+            outputs,
+            &names,
+            config,
+            Some(&self.scaling),
+            Some(y_scaling),
+        )?;
         // Warm start only when the old training inputs are a prefix of the new ones.
         let n_old = self.train.n();
         let extends = data.x.n() >= n_old
-            && data.x.cols.iter().zip(&self.train.cols).all(|(new, old)| new[..n_old] == old[..]);
+            && data
+                .x
+                .cols
+                .iter()
+                .zip(&self.train.cols)
+                .all(|(new, old)| new[..n_old] == old[..]);
         let warm: Option<Vec<Vec<f64>>> = extends.then(|| {
             self.outputs
                 .iter()
@@ -496,8 +639,19 @@ impl GpModel {
                 .collect()
         });
         let hyper: Vec<Hyperparameters> = self.outputs.iter().map(|o| o.hyper.clone()).collect();
-        let lml = self.outputs.iter().map(|o| o.log_marginal_likelihood).collect();
-        let mut model = Self::build(data, &names, config, HyperSource::Fixed(&hyper, lml), warm)?;
+        let lml = self
+            .outputs
+            .iter()
+            .map(|o| o.log_marginal_likelihood)
+            .collect();
+        let mut model = Self::build(
+            data,
+            &names,
+            config,
+            HyperSource::Fixed(&hyper, lml),
+            warm,
+            &|_| {},
+        )?;
         model.0.metadata = self.metadata.clone();
         Ok(model)
     }
@@ -508,6 +662,7 @@ impl GpModel {
         config: &GpConfig,
         source: HyperSource<'_>,
         warm_alpha: Option<Vec<Vec<f64>>>,
+        progress: &dyn Fn(&str),
     ) -> Result<(GpModel, FitReport), GpError> {
         let t0 = Instant::now();
         let n = data.x.n();
@@ -521,6 +676,7 @@ impl GpModel {
         for (o, name) in names.outputs.iter().enumerate() {
             let y = &data.y[o];
             let (ym, ys) = data.y_scaling[o];
+            progress(&format!("`{name}`: hyperparameters"));
             let (hyper, lml, hrep) = match &source {
                 HyperSource::Fixed(h, lml) => (h[o].clone(), lml[o], None),
                 HyperSource::Search | HyperSource::Warm(_) => {
@@ -528,7 +684,9 @@ impl GpModel {
                         HyperSource::Warm(w) => Some(&w[o]),
                         _ => None,
                     };
-                    let seed = config.seed.wrapping_add(0x9E37_79B9_7F4A_7C15u64.wrapping_mul(o as u64 + 1));
+                    let seed = config
+                        .seed
+                        .wrapping_add(0x9E37_79B9_7F4A_7C15u64.wrapping_mul(o as u64 + 1));
                     let fit = hyper::fit(&data.x, y, &order, config, warm, seed, name)?;
                     hyper_seconds += fit.report.seconds;
                     n_hyper = fit.report.n_hyper;
@@ -544,6 +702,7 @@ impl GpModel {
                 }
             };
             let warm = warm_alpha.as_ref().map(|w| &w[o][..]);
+            progress(&format!("`{name}`: posterior"));
             let post = posterior::condition(&data.x, y, &hyper, config, &order, warm, name)?;
             posterior_seconds += post.report.seconds;
             warnings.extend(post.warnings);
@@ -567,7 +726,15 @@ impl GpModel {
                 posterior: post.report,
             });
         }
-        let model = GpModel::from_parts(names.features.clone(), data.scaling, data.x, outputs, dense, config.clone(), BTreeMap::new());
+        let model = GpModel::from_parts(
+            names.features.clone(),
+            data.scaling,
+            data.x,
+            outputs,
+            dense,
+            config.clone(),
+            BTreeMap::new(),
+        );
         let report = FitReport {
             n_train: n,
             n_hyper,
@@ -593,16 +760,30 @@ impl GpModel {
             .iter()
             .map(|o| OutputCache {
                 xs: train.scaled(&o.hyper.length_scales),
-                xu: train.subset(&o.variance.pivots).scaled(&o.hyper.length_scales),
+                xu: train
+                    .subset(&o.variance.pivots)
+                    .scaled(&o.hyper.length_scales),
                 sf2: o.hyper.signal_var(),
             })
             .collect();
-        Self { feature_names, scaling, train, outputs, caches, dense_factors, config, metadata }
+        Self {
+            feature_names,
+            scaling,
+            train,
+            outputs,
+            caches,
+            dense_factors,
+            config,
+            metadata,
+        }
     }
 
     /// Feature and output names.
     pub fn names(&self) -> GpNames {
-        GpNames { features: self.feature_names.clone(), outputs: self.output_names() }
+        GpNames {
+            features: self.feature_names.clone(),
+            outputs: self.output_names(),
+        }
     }
 
     /// Feature names, in the order predictions expect them.
@@ -657,11 +838,14 @@ impl GpModel {
             .cols
             .iter()
             .enumerate()
-            .map(|(d, c)| c.iter().map(|v| v * self.scaling.std[d] + self.scaling.mean[d]).collect())
+            .map(|(d, c)| {
+                c.iter()
+                    .map(|v| v * self.scaling.std[d] + self.scaling.mean[d])
+                    .collect()
+            })
             .collect()
     }
 }
-
 
 #[cfg(test)]
 mod tests {
@@ -676,24 +860,45 @@ mod tests {
     /// A draw from a GP prior with known hyperparameters at `n` uniform points in
     /// `[-half_width, half_width]^d`, plus noise: the only data for which "the true length
     /// scale" is defined.
-    fn prior_draw(n: usize, truth: &Hyperparameters, half_width: f64, seed: u64) -> (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) {
+    fn prior_draw(
+        n: usize,
+        truth: &Hyperparameters,
+        half_width: f64,
+        seed: u64,
+    ) -> (Vec<Vec<f64>>, Vec<f64>, Vec<f64>) {
         let d = truth.length_scales.len();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let x: Vec<Vec<f64>> = (0..d).map(|_| (0..n).map(|_| rng.random_range(-half_width..half_width)).collect()).collect();
+        let x: Vec<Vec<f64>> = (0..d)
+            .map(|_| {
+                (0..n)
+                    .map(|_| rng.random_range(-half_width..half_width))
+                    .collect()
+            })
+            .collect();
         let k = faer::Mat::<f64>::from_fn(n, n, |i, j| {
-            let r2: f64 = (0..d).map(|k| ((x[k][i] - x[k][j]) / truth.length_scales[k]).powi(2)).sum();
+            let r2: f64 = (0..d)
+                .map(|k| ((x[k][i] - x[k][j]) / truth.length_scales[k]).powi(2))
+                .sum();
             truth.signal_var() * (-0.5 * r2).exp() + if i == j { 1e-8 } else { 0.0 }
         });
-        let l = k.llt(faer::Side::Lower).expect("prior covariance with 1e-8 jitter is SPD");
+        let l = k
+            .llt(faer::Side::Lower)
+            .expect("prior covariance with 1e-8 jitter is SPD");
         let z = faer::Mat::<f64>::from_fn(n, 1, |_, _| randn(&mut rng));
         let f = l.L() * &z;
         let f: Vec<f64> = (0..n).map(|i| f[(i, 0)]).collect();
-        let y = f.iter().map(|v| v + truth.noise_std * randn(&mut rng)).collect();
+        let y = f
+            .iter()
+            .map(|v| v + truth.noise_std * randn(&mut rng))
+            .collect();
         (x, f, y)
     }
 
     fn split(cols: &[Vec<f64>], at: usize) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
-        (cols.iter().map(|c| c[..at].to_vec()).collect(), cols.iter().map(|c| c[at..].to_vec()).collect())
+        (
+            cols.iter().map(|c| c[..at].to_vec()).collect(),
+            cols.iter().map(|c| c[at..].to_vec()).collect(),
+        )
     }
 
     /// Fraction of held-out observations inside the 95 % predictive interval.
@@ -708,11 +913,24 @@ mod tests {
 
     #[test]
     fn one_dimensional_recovery_and_coverage() {
-        let truth = Hyperparameters { length_scales: vec![0.5], signal_std: 1.0, noise_std: 0.1 };
+        let truth = Hyperparameters {
+            length_scales: vec![0.5],
+            signal_std: 1.0,
+            noise_std: 0.1,
+        };
         let (x, _, y) = prior_draw(2500, &truth, 5.0, 10);
         let (xtr, xte) = split(&x, 500);
-        let config = GpConfig { restarts: 2, ..GpConfig::default() };
-        let (model, report) = GpModel::fit(&xtr, &[y[..500].to_vec()], &GpNames::new(&["x"], &["y"]), &config).unwrap();
+        let config = GpConfig {
+            restarts: 2,
+            ..GpConfig::default()
+        };
+        let (model, report) = GpModel::fit(
+            &xtr,
+            &[y[..500].to_vec()],
+            &GpNames::new(&["x"], &["y"]),
+            &config,
+        )
+        .unwrap();
         let h = model.hyperparameters(0);
         // 500 points over 20 length scales: the noise std is estimated to ~3 % (1/sqrt(2n))
         // and the length scale to ~10 %; 15 % and 25 % are 4-5 and 2-3 standard errors.
@@ -727,10 +945,17 @@ mod tests {
 
     #[test]
     fn three_dimensional_recovery_and_coverage() {
-        let truth = Hyperparameters { length_scales: vec![0.8, 1.5, 3.0], signal_std: 1.0, noise_std: 0.15 };
+        let truth = Hyperparameters {
+            length_scales: vec![0.8, 1.5, 3.0],
+            signal_std: 1.0,
+            noise_std: 0.15,
+        };
         let (x, _, y) = prior_draw(2800, &truth, 2.5, 20);
         let (xtr, xte) = split(&x, 800);
-        let config = GpConfig { restarts: 2, ..GpConfig::default() };
+        let config = GpConfig {
+            restarts: 2,
+            ..GpConfig::default()
+        };
         let names = GpNames::new(&["a", "b", "c"], &["y"]);
         let (model, _) = GpModel::fit(&xtr, &[y[..800].to_vec()], &names, &config).unwrap();
         let h = model.hyperparameters(0);
@@ -747,17 +972,40 @@ mod tests {
 
     #[test]
     fn one_point_gp_matches_closed_form() {
-        let h = Hyperparameters { length_scales: vec![0.7], signal_std: 1.3, noise_std: 0.4 };
-        let config = GpConfig { standardise: false, min_rows: 1, ..GpConfig::default() };
-        let (model, _) = GpModel::condition(&[vec![0.5]], &[vec![2.0]], &GpNames::new(&["x"], &["y"]), &[h.clone()], &config).unwrap();
+        let h = Hyperparameters {
+            length_scales: vec![0.7],
+            signal_std: 1.3,
+            noise_std: 0.4,
+        };
+        let config = GpConfig {
+            standardise: false,
+            min_rows: 1,
+            ..GpConfig::default()
+        };
+        let (model, _) = GpModel::condition(
+            &[vec![0.5]],
+            &[vec![2.0]],
+            &GpNames::new(&["x"], &["y"]),
+            &[h.clone()],
+            &config,
+        )
+        .unwrap();
         for z in [0.5, 0.9, -1.0, 3.0] {
             let k = h.signal_var() * (-0.5 * ((z - 0.5) / 0.7f64).powi(2)).exp();
             let s = h.signal_var() + h.noise_var();
             let (mean, var) = (k * 2.0 / s, h.signal_var() - k * k / s);
             let p = model.predict(&[z]);
             // A handful of roundings on values of order 1.
-            assert!((p.mean[0] - mean).abs() < 1e-14, "{z}: {} vs {mean}", p.mean[0]);
-            assert!((p.variance[0] - var).abs() < 1e-14, "{z}: {} vs {var}", p.variance[0]);
+            assert!(
+                (p.mean[0] - mean).abs() < 1e-14,
+                "{z}: {} vs {mean}",
+                p.mean[0]
+            );
+            assert!(
+                (p.variance[0] - var).abs() < 1e-14,
+                "{z}: {} vs {var}",
+                p.variance[0]
+            );
             assert!((p.noise_variance[0] - 0.16).abs() < 1e-15);
         }
     }
@@ -768,9 +1016,15 @@ mod tests {
 
     fn three_d_data(n: usize, seed: u64) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let x: Vec<Vec<f64>> = (0..3).map(|_| (0..n).map(|_| rng.random_range(-2.0..2.0)).collect()).collect();
-        let y0 = (0..n).map(|i| (1.5 * x[0][i]).sin() * x[1][i] + 0.1 * randn(&mut rng)).collect();
-        let y1 = (0..n).map(|i| (x[2][i] - x[0][i]).tanh() + 0.05 * randn(&mut rng)).collect();
+        let x: Vec<Vec<f64>> = (0..3)
+            .map(|_| (0..n).map(|_| rng.random_range(-2.0..2.0)).collect())
+            .collect();
+        let y0 = (0..n)
+            .map(|i| (1.5 * x[0][i]).sin() * x[1][i] + 0.1 * randn(&mut rng))
+            .collect();
+        let y1 = (0..n)
+            .map(|i| (x[2][i] - x[0][i]).tanh() + 0.05 * randn(&mut rng))
+            .collect();
         (x, vec![y0, y1])
     }
 
@@ -779,11 +1033,26 @@ mod tests {
         let (x, y) = three_d_data(5000, 3);
         let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
         let h = [
-            Hyperparameters { length_scales: vec![0.8, 1.5, 3.0], signal_std: 1.0, noise_std: 0.1 },
-            Hyperparameters { length_scales: vec![1.5, 4.0, 1.5], signal_std: 0.8, noise_std: 0.05 },
+            Hyperparameters {
+                length_scales: vec![0.8, 1.5, 3.0],
+                signal_std: 1.0,
+                noise_std: 0.1,
+            },
+            Hyperparameters {
+                length_scales: vec![1.5, 4.0, 1.5],
+                signal_std: 0.8,
+                noise_std: 0.05,
+            },
         ];
-        let dense_cfg = GpConfig { solver: Solver::Cholesky, keep_dense_factor: true, ..GpConfig::default() };
-        let cg_cfg = GpConfig { solver: Solver::Cg, ..GpConfig::default() };
+        let dense_cfg = GpConfig {
+            solver: Solver::Cholesky,
+            keep_dense_factor: true,
+            ..GpConfig::default()
+        };
+        let cg_cfg = GpConfig {
+            solver: Solver::Cg,
+            ..GpConfig::default()
+        };
         let (dense, _) = GpModel::condition(&x, &y, &names, &h, &dense_cfg).unwrap();
         let (cg, rep) = GpModel::condition(&x, &y, &names, &h, &cg_cfg).unwrap();
         for o in &rep.outputs {
@@ -792,7 +1061,10 @@ mod tests {
             assert!(c.converged && c.relative_residual <= 1e-10, "{c:?}");
         }
         let (xt, _) = three_d_data(400, 4);
-        let rows: Vec<f64> = (0..400).flat_map(|i| (0..3).map(move |d| (d, i))).map(|(d, i)| xt[d][i]).collect();
+        let rows: Vec<f64> = (0..400)
+            .flat_map(|i| (0..3).map(move |d| (d, i)))
+            .map(|(d, i)| xt[d][i])
+            .collect();
         let mut m_dense = vec![0.0; 800];
         let mut m_cg = vec![0.0; 800];
         let mut v_cg = vec![0.0; 800];
@@ -800,18 +1072,35 @@ mod tests {
         cg.predictor(400).predict_into(&rows, &mut m_cg, &mut v_cg);
         let v_exact = dense.predict_exact_variance(&rows).unwrap();
         for o in 0..2 {
-            let scale = (0..400).map(|i| m_dense[i * 2 + o].abs()).fold(0.0, f64::max);
-            let worst = (0..400).map(|i| (m_cg[i * 2 + o] - m_dense[i * 2 + o]).abs()).fold(0.0, f64::max);
+            let scale = (0..400)
+                .map(|i| m_dense[i * 2 + o].abs())
+                .fold(0.0, f64::max);
+            let worst = (0..400)
+                .map(|i| (m_cg[i * 2 + o] - m_dense[i * 2 + o]).abs())
+                .fold(0.0, f64::max);
             // The issue's tolerance; CG at 1e-10 relative residual gives ~1e-9 here.
-            assert!(worst <= 1e-6 * scale, "output {o}: mean differs by {worst:e} (scale {scale})");
+            assert!(
+                worst <= 1e-6 * scale,
+                "output {o}: mean differs by {worst:e} (scale {scale})"
+            );
             let worst_v = (0..400)
                 .map(|i| (v_cg[i * 2 + o] - v_exact[i * 2 + o]).abs() / v_exact[i * 2 + o])
                 .fold(0.0, f64::max);
-            let worst_abs = (0..400).map(|i| (v_cg[i * 2 + o] - v_exact[i * 2 + o]).abs()).fold(0.0, f64::max);
-            let vmin = (0..400).map(|i| v_exact[i * 2 + o]).fold(f64::INFINITY, f64::min);
-            eprintln!("o{o}: rel {worst_v:e} abs {worst_abs:e} vmin {vmin:e} noise {:e}", cg.noise_variances()[o]);
+            let worst_abs = (0..400)
+                .map(|i| (v_cg[i * 2 + o] - v_exact[i * 2 + o]).abs())
+                .fold(0.0, f64::max);
+            let vmin = (0..400)
+                .map(|i| v_exact[i * 2 + o])
+                .fold(f64::INFINITY, f64::min);
+            eprintln!(
+                "o{o}: rel {worst_v:e} abs {worst_abs:e} vmin {vmin:e} noise {:e}",
+                cg.noise_variances()[o]
+            );
             // The issue's tolerance for the low-rank variance against the exact one.
-            assert!(worst_v <= 1e-4, "output {o}: variance differs by {worst_v:e} relative");
+            assert!(
+                worst_v <= 1e-4,
+                "output {o}: variance differs by {worst_v:e} relative"
+            );
         }
     }
 
@@ -820,20 +1109,38 @@ mod tests {
         let (x, y) = three_d_data(1500, 5);
         let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
         let h = [
-            Hyperparameters { length_scales: vec![0.8, 1.5, 3.0], signal_std: 1.0, noise_std: 0.1 },
-            Hyperparameters { length_scales: vec![1.5, 4.0, 1.5], signal_std: 0.8, noise_std: 0.05 },
+            Hyperparameters {
+                length_scales: vec![0.8, 1.5, 3.0],
+                signal_std: 1.0,
+                noise_std: 0.1,
+            },
+            Hyperparameters {
+                length_scales: vec![1.5, 4.0, 1.5],
+                signal_std: 0.8,
+                noise_std: 0.05,
+            },
         ];
-        let cfg = GpConfig { solver: Solver::Cg, ..GpConfig::default() };
+        let cfg = GpConfig {
+            solver: Solver::Cg,
+            ..GpConfig::default()
+        };
         let (xa, _) = split(&x, 1000);
         let ya: Vec<Vec<f64>> = y.iter().map(|c| c[..1000].to_vec()).collect();
         let (first, _) = GpModel::condition(&xa, &ya, &names, &h, &cfg).unwrap();
         let (grown, rep) = first.refit_posterior(&x, &y).unwrap();
-        assert!(rep.outputs.iter().all(|o| o.posterior.cg.as_ref().unwrap().warm_started));
+        assert!(
+            rep.outputs
+                .iter()
+                .all(|o| o.posterior.cg.as_ref().unwrap().warm_started)
+        );
         assert_eq!(grown.n_train(), 1500);
         // Hyperparameters and standardisation are kept.
         assert_eq!(grown.outputs[0].hyper, first.outputs[0].hyper);
         assert_eq!(grown.scaling, first.scaling);
-        let dense_cfg = GpConfig { solver: Solver::Cholesky, ..GpConfig::default() };
+        let dense_cfg = GpConfig {
+            solver: Solver::Cholesky,
+            ..GpConfig::default()
+        };
         let (fresh, _) = first.refit_posterior_with(&x, &y, &dense_cfg).unwrap();
         for z in [[0.1, -0.5, 1.0], [1.9, 1.2, -0.3]] {
             let (a, b) = (grown.predict_mean(&z), fresh.predict_mean(&z));
@@ -848,14 +1155,22 @@ mod tests {
         let xb2: Vec<Vec<f64>> = x.iter().map(|c| c[500..].to_vec()).collect();
         let _ = xb;
         let (_, rep) = first.refit_posterior(&xb2, &yb).unwrap();
-        assert!(rep.outputs.iter().all(|o| !o.posterior.cg.as_ref().unwrap().warm_started));
+        assert!(
+            rep.outputs
+                .iter()
+                .all(|o| !o.posterior.cg.as_ref().unwrap().warm_started)
+        );
     }
 
     #[test]
     fn warm_started_fit_reaches_the_cold_optimum_with_fewer_evaluations() {
         let (x, y) = three_d_data(600, 6);
         let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
-        let cfg = GpConfig { restarts: 1, screen_n: 200, ..GpConfig::default() };
+        let cfg = GpConfig {
+            restarts: 1,
+            screen_n: 200,
+            ..GpConfig::default()
+        };
         let (cold, cold_rep) = GpModel::fit(&x, &y, &names, &cfg).unwrap();
         let (warm, warm_rep) = cold.fit_warm(&x, &y, &cfg).unwrap();
         for o in 0..2 {
@@ -865,7 +1180,12 @@ mod tests {
                 assert!((p / q - 1.0).abs() < 0.02, "{a:?} vs {b:?}");
             }
             let evals = |r: &FitReport| r.outputs[o].hyper.as_ref().unwrap().evaluations;
-            assert!(evals(&warm_rep) < evals(&cold_rep), "{} vs {}", evals(&warm_rep), evals(&cold_rep));
+            assert!(
+                evals(&warm_rep) < evals(&cold_rep),
+                "{} vs {}",
+                evals(&warm_rep),
+                evals(&cold_rep)
+            );
         }
     }
 
@@ -874,8 +1194,16 @@ mod tests {
         let (x, y) = three_d_data(300, 7);
         let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
         let h = [
-            Hyperparameters { length_scales: vec![0.8, 1.5, 3.0], signal_std: 1.0, noise_std: 0.1 },
-            Hyperparameters { length_scales: vec![1.5, 4.0, 1.5], signal_std: 0.8, noise_std: 0.05 },
+            Hyperparameters {
+                length_scales: vec![0.8, 1.5, 3.0],
+                signal_std: 1.0,
+                noise_std: 0.1,
+            },
+            Hyperparameters {
+                length_scales: vec![1.5, 4.0, 1.5],
+                signal_std: 0.8,
+                noise_std: 0.05,
+            },
         ];
         let (model, _) = GpModel::condition(&x, &y, &names, &h, &GpConfig::default()).unwrap();
         // 7 rows with a batch of 3: exercises the chunking; one row is NaN.
@@ -890,7 +1218,9 @@ mod tests {
             let p = model.predict(&rows[i * 3..i * 3 + 3]);
             for o in 0..2 {
                 if i == 3 {
-                    assert!(mean[i * 2 + o].is_nan() && var[i * 2 + o].is_nan() && p.mean[o].is_nan());
+                    assert!(
+                        mean[i * 2 + o].is_nan() && var[i * 2 + o].is_nan() && p.mean[o].is_nan()
+                    );
                     continue;
                 }
                 // Same arithmetic in the same order: bit-identical.
@@ -904,42 +1234,104 @@ mod tests {
     #[test]
     fn bad_input_gets_clear_errors() {
         let names = GpNames::new(&["vy", "steer"], &["dvy"]);
-        let good = || (vec![(0..20).map(|i| i as f64).collect::<Vec<_>>(), (0..20).map(|i| (i as f64).sin()).collect()], vec![(0..20).map(|i| (i as f64).cos()).collect::<Vec<_>>()]);
+        let good = || {
+            (
+                vec![
+                    (0..20).map(|i| i as f64).collect::<Vec<_>>(),
+                    (0..20).map(|i| (i as f64).sin()).collect(),
+                ],
+                vec![(0..20).map(|i| (i as f64).cos()).collect::<Vec<_>>()],
+            )
+        };
         let cfg = GpConfig::default();
 
         let (mut x, y) = good();
         x[1][7] = f64::NAN;
         let e = GpModel::fit(&x, &y, &names, &cfg).unwrap_err();
-        assert!(matches!(&e, GpError::NonFinite { column, row: 7, .. } if column == "steer"), "{e}");
-        assert!(e.to_string().contains("`steer`") && e.to_string().contains("row 7"), "{e}");
+        assert!(
+            matches!(&e, GpError::NonFinite { column, row: 7, .. } if column == "steer"),
+            "{e}"
+        );
+        assert!(
+            e.to_string().contains("`steer`") && e.to_string().contains("row 7"),
+            "{e}"
+        );
 
         let (x, mut y) = good();
         y[0][3] = f64::INFINITY;
         let e = GpModel::fit(&x, &y, &names, &cfg).unwrap_err();
-        assert!(matches!(&e, GpError::NonFinite { column, .. } if column == "dvy"), "{e}");
+        assert!(
+            matches!(&e, GpError::NonFinite { column, .. } if column == "dvy"),
+            "{e}"
+        );
 
         let (x, y) = good();
         let short: Vec<Vec<f64>> = x.iter().map(|c| c[..5].to_vec()).collect();
         let e = GpModel::fit(&short, &[y[0][..5].to_vec()], &names, &cfg).unwrap_err();
-        assert!(matches!(e, GpError::TooFewRows { rows: 5, min: 10, .. }), "{e}");
+        assert!(
+            matches!(
+                e,
+                GpError::TooFewRows {
+                    rows: 5,
+                    min: 10,
+                    ..
+                }
+            ),
+            "{e}"
+        );
 
         let (mut x, y) = good();
         x[0] = vec![3.0; 20];
         let e = GpModel::fit(&x, &y, &names, &cfg).unwrap_err();
-        assert!(matches!(&e, GpError::Constant { column, .. } if column == "vy"), "{e}");
+        assert!(
+            matches!(&e, GpError::Constant { column, .. } if column == "vy"),
+            "{e}"
+        );
 
         let (x, y) = good();
         let e = GpModel::fit(&x, &y, &GpNames::new(&["vy", "vy"], &["dvy"]), &cfg).unwrap_err();
-        assert!(matches!(e, GpError::InvalidConfig { field: "names", .. }), "{e}");
+        assert!(
+            matches!(e, GpError::InvalidConfig { field: "names", .. }),
+            "{e}"
+        );
 
-        let bad = GpConfig { cg_tol_rel: 0.0, ..GpConfig::default() };
-        assert!(matches!(bad.validate(), Err(GpError::InvalidConfig { field: "cg_tol_rel", .. })));
-        let bad = GpConfig { jitter: JitterPolicy { factor: 1.0, ..JitterPolicy::default() }, ..GpConfig::default() };
-        assert!(matches!(bad.validate(), Err(GpError::InvalidConfig { field: "jitter", .. })));
+        let bad = GpConfig {
+            cg_tol_rel: 0.0,
+            ..GpConfig::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(GpError::InvalidConfig {
+                field: "cg_tol_rel",
+                ..
+            })
+        ));
+        let bad = GpConfig {
+            jitter: JitterPolicy {
+                factor: 1.0,
+                ..JitterPolicy::default()
+            },
+            ..GpConfig::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(GpError::InvalidConfig {
+                field: "jitter",
+                ..
+            })
+        ));
         assert!(GpConfig::default().validate().is_ok());
 
-        let dense = GpConfig { solver: Solver::Cholesky, max_dense_gib: 1e-6, ..GpConfig::default() };
-        let h = [Hyperparameters { length_scales: vec![1.0, 1.0], signal_std: 1.0, noise_std: 0.1 }];
+        let dense = GpConfig {
+            solver: Solver::Cholesky,
+            max_dense_gib: 1e-6,
+            ..GpConfig::default()
+        };
+        let h = [Hyperparameters {
+            length_scales: vec![1.0, 1.0],
+            signal_std: 1.0,
+            noise_std: 0.1,
+        }];
         let (x, y) = good();
         let e = GpModel::condition(&x, &y, &names, &h, &dense).unwrap_err();
         assert!(matches!(e, GpError::TooLargeForDense { n: 20, .. }), "{e}");
@@ -955,23 +1347,65 @@ mod scratch_experiment {
         let (x, y) = super::tests::three_d_data_pub(5000, 3);
         let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
         let h = [
-            Hyperparameters { length_scales: vec![0.8, 1.5, 3.0], signal_std: 1.0, noise_std: 0.1 },
-            Hyperparameters { length_scales: vec![1.5, 4.0, 1.5], signal_std: 0.8, noise_std: 0.05 },
+            Hyperparameters {
+                length_scales: vec![0.8, 1.5, 3.0],
+                signal_std: 1.0,
+                noise_std: 0.1,
+            },
+            Hyperparameters {
+                length_scales: vec![1.5, 4.0, 1.5],
+                signal_std: 0.8,
+                noise_std: 0.05,
+            },
         ];
-        let dense_cfg = GpConfig { solver: Solver::Cholesky, keep_dense_factor: true, ..GpConfig::default() };
+        let dense_cfg = GpConfig {
+            solver: Solver::Cholesky,
+            keep_dense_factor: true,
+            ..GpConfig::default()
+        };
         let (dense, _) = GpModel::condition(&x, &y, &names, &h, &dense_cfg).unwrap();
         let (xt, _) = super::tests::three_d_data_pub(400, 4);
-        let rows: Vec<f64> = (0..400).flat_map(|i| (0..3).map(move |d| (d, i))).map(|(d, i)| xt[d][i]).collect();
+        let rows: Vec<f64> = (0..400)
+            .flat_map(|i| (0..3).map(move |d| (d, i)))
+            .map(|(d, i)| xt[d][i])
+            .collect();
         let v_exact = dense.predict_exact_variance(&rows).unwrap();
-        for (pool, tol, maxr) in [(4096, 1e-8, 512), (8192, 1e-8, 512), (8192, 1e-9, 1024), (8192, 1e-10, 1024), (4096, 1e-7, 512), (8192, 1e-7, 512), (8192,1e-6,512)] {
-            let cfg = GpConfig { solver: Solver::Cholesky, pivot_pool: pool, lowrank_tol_rel: tol, lowrank_max_rank: maxr, ..GpConfig::default() };
+        for (pool, tol, maxr) in [
+            (4096, 1e-8, 512),
+            (8192, 1e-8, 512),
+            (8192, 1e-9, 1024),
+            (8192, 1e-10, 1024),
+            (4096, 1e-7, 512),
+            (8192, 1e-7, 512),
+            (8192, 1e-6, 512),
+        ] {
+            let cfg = GpConfig {
+                solver: Solver::Cholesky,
+                pivot_pool: pool,
+                lowrank_tol_rel: tol,
+                lowrank_max_rank: maxr,
+                ..GpConfig::default()
+            };
             let (m, rep) = GpModel::condition(&x, &y, &names, &h, &cfg).unwrap();
-            let mut mean = vec![0.0; 800]; let mut v = vec![0.0; 800];
+            let mut mean = vec![0.0; 800];
+            let mut v = vec![0.0; 800];
             m.predictor(400).predict_into(&rows, &mut mean, &mut v);
             for o in 0..2 {
-                let rel = (0..400).map(|i| (v[i*2+o]-v_exact[i*2+o]).abs()/v_exact[i*2+o]).fold(0.0, f64::max);
-                let reln = (0..400).map(|i| (v[i*2+o]-v_exact[i*2+o]).abs()/(v_exact[i*2+o] + m.noise_variances()[o])).fold(0.0, f64::max);
-                eprintln!("pool {pool} tol {tol:e} o{o}: rank {} resid {:.1e} rows {} rel {rel:.2e} rel_pred {reln:.2e}", rep.outputs[o].posterior.rank, rep.outputs[o].posterior.lowrank_residual_rel, rep.outputs[o].posterior.variance_rows);
+                let rel = (0..400)
+                    .map(|i| (v[i * 2 + o] - v_exact[i * 2 + o]).abs() / v_exact[i * 2 + o])
+                    .fold(0.0, f64::max);
+                let reln = (0..400)
+                    .map(|i| {
+                        (v[i * 2 + o] - v_exact[i * 2 + o]).abs()
+                            / (v_exact[i * 2 + o] + m.noise_variances()[o])
+                    })
+                    .fold(0.0, f64::max);
+                eprintln!(
+                    "pool {pool} tol {tol:e} o{o}: rank {} resid {:.1e} rows {} rel {rel:.2e} rel_pred {reln:.2e}",
+                    rep.outputs[o].posterior.rank,
+                    rep.outputs[o].posterior.lowrank_residual_rel,
+                    rep.outputs[o].posterior.variance_rows
+                );
             }
         }
     }

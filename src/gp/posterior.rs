@@ -65,12 +65,15 @@ pub(crate) struct Posterior {
 pub(crate) fn gram_lower(xs: &Points, sf2: f64, diag_add: f64, buf: &mut [f64]) {
     let n = xs.n();
     assert_eq!(buf.len(), n * n);
-    buf.par_chunks_mut(n).with_min_len(8).enumerate().for_each(|(j, col)| {
-        let mut a = [0.0; MAX_DIM];
-        xs.point(j, &mut a);
-        kernel_row(&a, xs, j, sf2, &mut col[j..]);
-        col[j] += diag_add;
-    });
+    buf.par_chunks_mut(n)
+        .with_min_len(8)
+        .enumerate()
+        .for_each(|(j, col)| {
+            let mut a = [0.0; MAX_DIM];
+            xs.point(j, &mut a);
+            kernel_row(&a, xs, j, sf2, &mut col[j..]);
+            col[j] += diag_add;
+        });
 }
 
 /// Bytes of one dense `n x n` f64 matrix.
@@ -96,9 +99,17 @@ pub(crate) fn cholesky_with_jitter(
         if cholesky_in_place(&mut buf, n, par) {
             return Ok((buf, jitter));
         }
-        jitter = if jitter == 0.0 { policy.start_rel * sf2 } else { jitter * policy.factor };
+        jitter = if jitter == 0.0 {
+            policy.start_rel * sf2
+        } else {
+            jitter * policy.factor
+        };
         if jitter > policy.max_rel * sf2 * (1.0 + 1e-12) {
-            return Err(GpError::NotPositiveDefinite { output: name.to_string(), n, jitter: jitter / policy.factor });
+            return Err(GpError::NotPositiveDefinite {
+                output: name.to_string(),
+                n,
+                jitter: jitter / policy.factor,
+            });
         }
     }
 }
@@ -106,9 +117,20 @@ pub(crate) fn cholesky_with_jitter(
 /// faer's blocked Cholesky on a column-major buffer; `false` on a non-positive pivot.
 pub(crate) fn cholesky_in_place(buf: &mut [f64], n: usize, par: Par) -> bool {
     use faer::linalg::cholesky::llt::factor;
-    let mut mem = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()));
+    let mut mem = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(
+        n,
+        par,
+        Default::default(),
+    ));
     let a = MatMut::from_column_major_slice_mut(buf, n, n);
-    factor::cholesky_in_place(a, Default::default(), par, MemStack::new(&mut mem), Default::default()).is_ok()
+    factor::cholesky_in_place(
+        a,
+        Default::default(),
+        par,
+        MemStack::new(&mut mem),
+        Default::default(),
+    )
+    .is_ok()
 }
 
 /// Solves $L L^\top x = b$ in place (`l` column-major lower, `rhs` column-major `n x k`).
@@ -157,8 +179,18 @@ pub(crate) fn condition(
     let par = Par::rayon(0);
     let mut warnings = Vec::new();
 
-    let pool: Vec<usize> = pool.iter().copied().take(config.pivot_pool.max(1)).collect();
-    let low = LowRank::new(&xs, sf2, &pool, config.lowrank_tol_rel, config.lowrank_max_rank);
+    let pool: Vec<usize> = pool
+        .iter()
+        .copied()
+        .take(config.pivot_pool.max(1))
+        .collect();
+    let low = LowRank::new(
+        &xs,
+        sf2,
+        &pool,
+        config.lowrank_tol_rel,
+        config.lowrank_max_rank,
+    );
 
     let (alpha, jitter, dense_factor, cg_report) = match solver {
         Solver::Cholesky | Solver::Auto => {
@@ -178,7 +210,16 @@ pub(crate) fn condition(
         Solver::Cg => {
             let jitter = 0.0;
             let pre = low.preconditioner(sn2 + jitter);
-            let out = cg::pcg(&xs, sf2, sf2 + sn2 + jitter, y, warm, &pre, config.cg_tol_rel, config.cg_max_iters);
+            let out = cg::pcg(
+                &xs,
+                sf2,
+                sf2 + sn2 + jitter,
+                y,
+                warm,
+                &pre,
+                config.cg_tol_rel,
+                config.cg_max_iters,
+            );
             if !out.report.converged {
                 warnings.push(format!(
                     "output `{name}`: CG stopped after {} iterations at relative residual {:.2e} (tolerance {:.0e}); \
@@ -207,7 +248,13 @@ pub(crate) fn condition(
         lowrank_residual_rel: low.max_residual / sf2,
         variance_rows: variance.rows(),
     };
-    Ok(Posterior { alpha, variance, dense_factor, report, warnings })
+    Ok(Posterior {
+        alpha,
+        variance,
+        dense_factor,
+        report,
+        warnings,
+    })
 }
 
 #[cfg(test)]
@@ -219,9 +266,14 @@ mod tests {
     fn cholesky_solves_gram_system() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         let n = 120;
-        let x = Points::new((0..2).map(|_| (0..n).map(|_| rng.random_range(-1.0..1.0)).collect()).collect());
+        let x = Points::new(
+            (0..2)
+                .map(|_| (0..n).map(|_| rng.random_range(-1.0..1.0)).collect())
+                .collect(),
+        );
         let (sf2, sn2) = (1.3, 0.01);
-        let (l, jitter) = cholesky_with_jitter(&x, sf2, sn2, &JitterPolicy::default(), Par::Seq, "t").unwrap();
+        let (l, jitter) =
+            cholesky_with_jitter(&x, sf2, sn2, &JitterPolicy::default(), Par::Seq, "t").unwrap();
         assert_eq!(jitter, 0.0);
         let y: Vec<f64> = (0..n).map(|i| (i as f64).sin()).collect();
         let mut a = y.clone();
@@ -242,12 +294,20 @@ mod tests {
     fn duplicated_points_without_noise_need_jitter() {
         // Two identical points and no noise: K is singular, the policy must add jitter.
         let x = Points::new(vec![vec![0.3, 0.3, 1.0]]);
-        let (l, jitter) = cholesky_with_jitter(&x, 1.0, 0.0, &JitterPolicy::default(), Par::Seq, "t").unwrap();
+        let (l, jitter) =
+            cholesky_with_jitter(&x, 1.0, 0.0, &JitterPolicy::default(), Par::Seq, "t").unwrap();
         assert!(jitter > 0.0 && jitter <= 1e-4, "{jitter}");
         assert!(l[0] > 0.0);
-        let strict = JitterPolicy { start_rel: 1e-300, factor: 10.0, max_rel: 1e-299 };
+        let strict = JitterPolicy {
+            start_rel: 1e-300,
+            factor: 10.0,
+            max_rel: 1e-299,
+        };
         let e = cholesky_with_jitter(&x, 1.0, 0.0, &strict, Par::Seq, "dvy").unwrap_err();
-        assert!(matches!(e, GpError::NotPositiveDefinite { n: 3, .. }), "{e}");
+        assert!(
+            matches!(e, GpError::NotPositiveDefinite { n: 3, .. }),
+            "{e}"
+        );
         assert!(e.to_string().contains("dvy"));
     }
 }

@@ -53,7 +53,12 @@ impl VarianceFactor {
             }
             // The EVD of a small SPD matrix does not fail in practice; without it, fall back
             // to the prior variance (safe: over- rather than under-confident).
-            Err(_) => return Self { pivots: low.pivots.clone(), h: Vec::new() },
+            Err(_) => {
+                return Self {
+                    pivots: low.pivots.clone(),
+                    h: Vec::new(),
+                };
+            }
         };
         let keep: Vec<usize> = (0..m)
             .filter(|&r| {
@@ -74,15 +79,26 @@ impl VarianceFactor {
         if rows > 0 {
             let l = MatRef::from_column_major_slice(&low.l_uu, m, m);
             let rhs = MatMut::from_column_major_slice_mut(&mut ht, m, rows);
-            faer::linalg::triangular_solve::solve_upper_triangular_in_place(l.transpose(), rhs, Par::Seq);
+            faer::linalg::triangular_solve::solve_upper_triangular_in_place(
+                l.transpose(),
+                rhs,
+                Par::Seq,
+            );
         }
         // Column-major m x rows is row-major rows x m: row r of H is column r of H^T.
-        Self { pivots: low.pivots.clone(), h: ht }
+        Self {
+            pivots: low.pivots.clone(),
+            h: ht,
+        }
     }
 
     /// Rows kept.
     pub fn rows(&self) -> usize {
-        if self.pivots.is_empty() { 0 } else { self.h.len() / self.pivots.len() }
+        if self.pivots.is_empty() {
+            0
+        } else {
+            self.h.len() / self.pivots.len()
+        }
     }
 }
 
@@ -241,7 +257,9 @@ impl GpModel {
     #[track_caller]
     pub fn predict_mean(&self, z: &[f64]) -> Vec<f64> {
         assert_eq!(z.len(), self.n_features(), "one value per feature");
-        (0..self.outputs.len()).map(|o| self.mean_one(o, z)).collect()
+        (0..self.outputs.len())
+            .map(|o| self.mean_one(o, z))
+            .collect()
     }
 
     /// Posterior means of `p` points given row-major in `z_rows` (`p * n_features`), written
@@ -251,7 +269,11 @@ impl GpModel {
         let d = self.n_features();
         let k = self.outputs.len();
         assert_eq!(z_rows.len() % d, 0, "z_rows holds whole rows");
-        assert_eq!(out.len(), z_rows.len() / d * k, "out holds one value per point and output");
+        assert_eq!(
+            out.len(),
+            z_rows.len() / d * k,
+            "out holds one value per point and output"
+        );
         for (z, o) in z_rows.chunks_exact(d).zip(out.chunks_exact_mut(k)) {
             for (j, v) in o.iter_mut().enumerate() {
                 *v = self.mean_one(j, z);
@@ -265,19 +287,30 @@ impl GpModel {
         assert_eq!(z.len(), self.n_features(), "one value per feature");
         let mut ku = vec![0.0; self.max_rank()];
         Prediction {
-            mean: (0..self.outputs.len()).map(|o| self.mean_one(o, z)).collect(),
-            variance: (0..self.outputs.len()).map(|o| self.variance_one(o, z, &mut ku)).collect(),
+            mean: (0..self.outputs.len())
+                .map(|o| self.mean_one(o, z))
+                .collect(),
+            variance: (0..self.outputs.len())
+                .map(|o| self.variance_one(o, z, &mut ku))
+                .collect(),
             noise_variance: self.noise_variances(),
         }
     }
 
     /// Observation-noise variance per output (original units).
     pub fn noise_variances(&self) -> Vec<f64> {
-        self.outputs.iter().map(|o| o.hyper.noise_var() * o.y_std * o.y_std).collect()
+        self.outputs
+            .iter()
+            .map(|o| o.hyper.noise_var() * o.y_std * o.y_std)
+            .collect()
     }
 
     fn max_rank(&self) -> usize {
-        self.outputs.iter().map(|o| o.variance.pivots.len()).max().unwrap_or(0)
+        self.outputs
+            .iter()
+            .map(|o| o.variance.pivots.len())
+            .max()
+            .unwrap_or(0)
     }
 
     /// Mean and latent variance at every row of a table given by columns (one `Vec` per
@@ -302,8 +335,12 @@ impl GpModel {
             )
             .collect();
         TablePrediction {
-            mean: (0..k).map(|o| rows.iter().map(|r| r.0[o]).collect()).collect(),
-            variance: (0..k).map(|o| rows.iter().map(|r| r.1[o]).collect()).collect(),
+            mean: (0..k)
+                .map(|o| rows.iter().map(|r| r.0[o]).collect())
+                .collect(),
+            variance: (0..k)
+                .map(|o| rows.iter().map(|r| r.1[o]).collect())
+                .collect(),
             noise_variance: self.noise_variances(),
         }
     }
@@ -439,9 +476,17 @@ impl GpPredictor<'_> {
         let k = self.model.n_outputs();
         assert_eq!(z_rows.len() % d, 0, "z_rows holds whole rows");
         let p_all = z_rows.len() / d;
-        assert_eq!(mean_out.len(), p_all * k, "mean holds one value per point and output");
+        assert_eq!(
+            mean_out.len(),
+            p_all * k,
+            "mean holds one value per point and output"
+        );
         if let Some(v) = var_out.as_deref() {
-            assert_eq!(v.len(), p_all * k, "var holds one value per point and output");
+            assert_eq!(
+                v.len(),
+                p_all * k,
+                "var holds one value per point and output"
+            );
         }
         let want_var = var_out.is_some();
         let model = self.model;
@@ -450,7 +495,10 @@ impl GpPredictor<'_> {
             let p = (p_all - start).min(self.max_batch);
             let zr = &z_rows[start * d..(start + p) * d];
             if self.parallel {
-                self.scratch.par_iter_mut().enumerate().for_each(|(o, s)| batch_one(model, o, zr, s, want_var));
+                self.scratch
+                    .par_iter_mut()
+                    .enumerate()
+                    .for_each(|(o, s)| batch_one(model, o, zr, s, want_var));
             } else {
                 for (o, s) in self.scratch.iter_mut().enumerate() {
                     batch_one(model, o, zr, s, want_var);
@@ -476,4 +524,3 @@ impl GpPredictor<'_> {
         }
     }
 }
-

@@ -84,9 +84,15 @@ pub(crate) fn register_fonts() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         use plotters::style::FontStyle;
-        for style in [FontStyle::Normal, FontStyle::Bold, FontStyle::Italic, FontStyle::Oblique] {
+        for style in [
+            FontStyle::Normal,
+            FontStyle::Bold,
+            FontStyle::Italic,
+            FontStyle::Oblique,
+        ] {
             // The bytes are a valid TrueType file compiled into the binary; failure is a bug.
-            plotters::style::register_font("sans-serif", style, FONT).unwrap_or_else(|_| panic!("embedded DejaVu Sans is a valid font"));
+            plotters::style::register_font("sans-serif", style, FONT)
+                .unwrap_or_else(|_| panic!("embedded DejaVu Sans is a valid font"));
         }
     });
 }

@@ -34,7 +34,12 @@ pub struct Figure {
 impl Figure {
     /// A 1000 x 650 figure.
     pub fn new(title: &str, x_label: &str, y_label: &str) -> Self {
-        Self { title: title.into(), x_label: x_label.into(), y_label: y_label.into(), size: (1000, 650) }
+        Self {
+            title: title.into(),
+            x_label: x_label.into(),
+            y_label: y_label.into(),
+            size: (1000, 650),
+        }
     }
 
     /// Same figure at another size.
@@ -76,25 +81,43 @@ impl Series {
     #[track_caller]
     pub fn line(label: &str, x: Vec<f64>, y: Vec<f64>) -> Self {
         assert_eq!(x.len(), y.len(), "x and y of series `{label}`");
-        Self { label: label.into(), x, y, band: None, marker: Marker::Line }
+        Self {
+            label: label.into(),
+            x,
+            y,
+            band: None,
+            marker: Marker::Line,
+        }
     }
 
     /// Dots.
     #[track_caller]
     pub fn points(label: &str, x: Vec<f64>, y: Vec<f64>) -> Self {
-        Self { marker: Marker::Points, ..Self::line(label, x, y) }
+        Self {
+            marker: Marker::Points,
+            ..Self::line(label, x, y)
+        }
     }
 
     /// Adds a shaded band `y ± half_width`.
     #[track_caller]
     pub fn with_band(mut self, half_width: Vec<f64>) -> Self {
-        assert_eq!(half_width.len(), self.y.len(), "band of series `{}`", self.label);
+        assert_eq!(
+            half_width.len(),
+            self.y.len(),
+            "band of series `{}`",
+            self.label
+        );
         self.band = Some(half_width);
         self
     }
 
     fn finite_points(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
-        self.x.iter().zip(&self.y).map(|(&x, &y)| (x, y)).filter(|(x, y)| x.is_finite() && y.is_finite())
+        self.x
+            .iter()
+            .zip(&self.y)
+            .map(|(&x, &y)| (x, y))
+            .filter(|(x, y)| x.is_finite() && y.is_finite())
     }
 }
 
@@ -147,12 +170,22 @@ fn err<E: std::fmt::Debug>(e: E) -> String {
     format!("{e:?}")
 }
 
-fn render<D: Draw>(stem: &Path, kind: &str, fig: &Figure, series: Vec<SeriesInfo>, d: &D, header: &Header) -> Result<Written, ReportError> {
+fn render<D: Draw>(
+    stem: &Path,
+    kind: &str,
+    fig: &Figure,
+    series: Vec<SeriesInfo>,
+    d: &D,
+    header: &Header,
+) -> Result<Written, ReportError> {
     register_fonts();
     let png = with_ext(stem, "png");
     let svg = with_ext(stem, "svg");
     let json = with_ext(stem, "json");
-    let plot_err = |path: &Path, message: String| ReportError::Plot { path: path.to_path_buf(), message };
+    let plot_err = |path: &Path, message: String| ReportError::Plot {
+        path: path.to_path_buf(),
+        message,
+    };
 
     let mut text = String::new();
     {
@@ -169,9 +202,16 @@ fn render<D: Draw>(stem: &Path, kind: &str, fig: &Figure, series: Vec<SeriesInfo
         Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
         _ => PathBuf::from("."),
     };
-    let io = |source| artefact::ArtefactError::Io { path: png.clone(), source };
+    let io = |source| artefact::ArtefactError::Io {
+        path: png.clone(),
+        source,
+    };
     std::fs::create_dir_all(&dir).map_err(io)?;
-    let tmp = tempfile::Builder::new().prefix(".pitwall-").suffix(".png").tempfile_in(&dir).map_err(io)?;
+    let tmp = tempfile::Builder::new()
+        .prefix(".pitwall-")
+        .suffix(".png")
+        .tempfile_in(&dir)
+        .map_err(io)?;
     {
         let root = BitMapBackend::new(tmp.path(), fig.size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| plot_err(&png, err(e)))?;
@@ -180,15 +220,32 @@ fn render<D: Draw>(stem: &Path, kind: &str, fig: &Figure, series: Vec<SeriesInfo
     }
     tmp.persist(&png).map_err(|e| io(e.error))?;
 
-    let file_name = |p: &Path| p.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
-    let sidecar = Sidecar { kind, figure: fig, series, files: [file_name(&png), file_name(&svg)] };
+    let file_name = |p: &Path| {
+        p.file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default()
+    };
+    let sidecar = Sidecar {
+        kind,
+        figure: fig,
+        series,
+        files: [file_name(&png), file_name(&svg)],
+    };
     artefact::write_json(&json, header, &sidecar)?;
     Ok(Written { png, svg, json })
 }
 
 fn info(label: &str, x: &[f64], y: &[f64]) -> SeriesInfo {
-    let ok = x.iter().zip(y).filter(|(a, b)| a.is_finite() && b.is_finite()).count();
-    SeriesInfo { label: label.into(), points: ok, skipped_non_finite: x.len().max(y.len()) - ok }
+    let ok = x
+        .iter()
+        .zip(y)
+        .filter(|(a, b)| a.is_finite() && b.is_finite())
+        .count();
+    SeriesInfo {
+        label: label.into(),
+        points: ok,
+        skipped_non_finite: x.len().max(y.len()) - ok,
+    }
 }
 
 /// `[lo, hi]` of finite values, padded by 5 % (or ±1 when empty or flat).
@@ -239,7 +296,11 @@ fn viridis(t: f64) -> RGBColor {
         (160.0, 219.0, 57.0),
         (254.0, 232.0, 37.0),
     ];
-    let t = if t.is_finite() { t.clamp(0.0, 1.0) } else { 0.0 } * (STOPS.len() - 1) as f64;
+    let t = if t.is_finite() {
+        t.clamp(0.0, 1.0)
+    } else {
+        0.0
+    } * (STOPS.len() - 1) as f64;
     let i = (t.floor() as usize).min(STOPS.len() - 2);
     let f = t - i as f64;
     let (a, b) = (STOPS[i], STOPS[i + 1]);
@@ -299,7 +360,12 @@ impl Draw for Lines<'_> {
             let lo = x0.max(y0);
             let hi = x1.min(y1);
             chart
-                .draw_series(DashedLineSeries::new(vec![(lo, lo), (hi, hi)], 8, 6, BLACK.mix(0.6).stroke_width(1)))
+                .draw_series(DashedLineSeries::new(
+                    vec![(lo, lo), (hi, hi)],
+                    8,
+                    6,
+                    BLACK.mix(0.6).stroke_width(1),
+                ))
                 .map_err(err)?
                 .label("y = x")
                 .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK.mix(0.6)));
@@ -318,23 +384,39 @@ impl Draw for Lines<'_> {
                 }
                 down.reverse();
                 up.extend(down);
-                chart.draw_series(std::iter::once(Polygon::new(up, c.mix(0.2).filled()))).map_err(err)?;
+                chart
+                    .draw_series(std::iter::once(Polygon::new(up, c.mix(0.2).filled())))
+                    .map_err(err)?;
             }
             let stroke = c.stroke_width(2);
             let radius = if s.x.len() > 3000 { 1 } else { 2 };
             let anno = match s.marker {
-                Marker::Line => chart.draw_series(LineSeries::new(s.finite_points(), stroke)).map_err(err)?,
+                Marker::Line => chart
+                    .draw_series(LineSeries::new(s.finite_points(), stroke))
+                    .map_err(err)?,
                 Marker::Points => chart
-                    .draw_series(s.finite_points().map(|p| Circle::new(p, radius, c.mix(0.7).filled())))
+                    .draw_series(
+                        s.finite_points()
+                            .map(|p| Circle::new(p, radius, c.mix(0.7).filled())),
+                    )
                     .map_err(err)?,
                 Marker::LineAndPoints => {
-                    chart.draw_series(LineSeries::new(s.finite_points(), stroke)).map_err(err)?;
-                    chart.draw_series(s.finite_points().map(|p| Circle::new(p, radius + 1, c.filled()))).map_err(err)?
+                    chart
+                        .draw_series(LineSeries::new(s.finite_points(), stroke))
+                        .map_err(err)?;
+                    chart
+                        .draw_series(
+                            s.finite_points()
+                                .map(|p| Circle::new(p, radius + 1, c.filled())),
+                        )
+                        .map_err(err)?
                 }
             };
             if !s.label.is_empty() {
                 any_label = true;
-                anno.label(s.label.clone()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
+                anno.label(s.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3))
+                });
             }
         }
         if any_label {
@@ -353,24 +435,67 @@ impl Draw for Lines<'_> {
 
 fn check_nonempty(what: &str, series: &[Series]) -> Result<(), ReportError> {
     if series.is_empty() || series.iter().all(|s| s.finite_points().next().is_none()) {
-        return Err(ReportError::BadInput { what: what.into(), message: "nothing to plot (no finite points)".into() });
+        return Err(ReportError::BadInput {
+            what: what.into(),
+            message: "nothing to plot (no finite points)".into(),
+        });
     }
     Ok(())
 }
 
 /// Line plot of several series, each optionally with a ±band.
-pub fn line_plot(stem: &Path, fig: &Figure, series: &[Series], header: &Header) -> Result<Written, ReportError> {
+pub fn line_plot(
+    stem: &Path,
+    fig: &Figure,
+    series: &[Series],
+    header: &Header,
+) -> Result<Written, ReportError> {
     check_nonempty(&fig.title, series)?;
     let infos = series.iter().map(|s| info(&s.label, &s.x, &s.y)).collect();
-    render(stem, "line", fig, infos, &Lines { fig, series, diagonal: false, fixed: None }, header)
+    render(
+        stem,
+        "line",
+        fig,
+        infos,
+        &Lines {
+            fig,
+            series,
+            diagonal: false,
+            fixed: None,
+        },
+        header,
+    )
 }
 
 /// Scatter plot (every series drawn as dots).
-pub fn scatter(stem: &Path, fig: &Figure, series: &[Series], header: &Header) -> Result<Written, ReportError> {
-    let pts: Vec<Series> = series.iter().map(|s| Series { marker: Marker::Points, ..s.clone() }).collect();
+pub fn scatter(
+    stem: &Path,
+    fig: &Figure,
+    series: &[Series],
+    header: &Header,
+) -> Result<Written, ReportError> {
+    let pts: Vec<Series> = series
+        .iter()
+        .map(|s| Series {
+            marker: Marker::Points,
+            ..s.clone()
+        })
+        .collect();
     check_nonempty(&fig.title, &pts)?;
     let infos = pts.iter().map(|s| info(&s.label, &s.x, &s.y)).collect();
-    render(stem, "scatter", fig, infos, &Lines { fig, series: &pts, diagonal: false, fixed: None }, header)
+    render(
+        stem,
+        "scatter",
+        fig,
+        infos,
+        &Lines {
+            fig,
+            series: &pts,
+            diagonal: false,
+            fixed: None,
+        },
+        header,
+    )
 }
 
 /// Predicted against measured values with the line `y = x`; `two_sigma`, when given, draws
@@ -384,7 +509,11 @@ pub fn predicted_vs_measured(
     two_sigma: Option<&[f64]>,
     header: &Header,
 ) -> Result<Written, ReportError> {
-    assert_eq!(measured.len(), predicted.len(), "one prediction per measurement");
+    assert_eq!(
+        measured.len(),
+        predicted.len(),
+        "one prediction per measurement"
+    );
     struct Pvm<'a> {
         lines: Lines<'a>,
         bars: Option<(&'a [f64], &'a [f64], &'a [f64])>,
@@ -403,15 +532,28 @@ pub fn predicted_vs_measured(
                     .build_cartesian_2d(r.0..r.1, r.0..r.1)
                     .map_err(err)?;
                 chart
-                    .draw_series(x.iter().zip(y).zip(s).filter(|((a, b), c)| a.is_finite() && b.is_finite() && c.is_finite()).map(
-                        |((&a, &b), &c)| PathElement::new(vec![(a, b - c), (a, b + c)], colour(0).mix(0.15).stroke_width(1)),
-                    ))
+                    .draw_series(
+                        x.iter()
+                            .zip(y)
+                            .zip(s)
+                            .filter(|((a, b), c)| a.is_finite() && b.is_finite() && c.is_finite())
+                            .map(|((&a, &b), &c)| {
+                                PathElement::new(
+                                    vec![(a, b - c), (a, b + c)],
+                                    colour(0).mix(0.15).stroke_width(1),
+                                )
+                            }),
+                    )
                     .map_err(err)?;
             }
             self.lines.draw(root)
         }
     }
-    let series = vec![Series::points("prediction", measured.to_vec(), predicted.to_vec())];
+    let series = vec![Series::points(
+        "prediction",
+        measured.to_vec(),
+        predicted.to_vec(),
+    )];
     check_nonempty(&fig.title, &series)?;
     let infos = vec![info("prediction", measured, predicted)];
     let fixed = {
@@ -419,7 +561,12 @@ pub fn predicted_vs_measured(
         Some((r, r))
     };
     let d = Pvm {
-        lines: Lines { fig, series: &series, diagonal: true, fixed },
+        lines: Lines {
+            fig,
+            series: &series,
+            diagonal: true,
+            fixed,
+        },
         bars: two_sigma.map(|s| (measured, predicted, s)),
     };
     render(stem, "predicted_vs_measured", fig, infos, &d, header)
@@ -427,23 +574,52 @@ pub fn predicted_vs_measured(
 
 /// Calibration curves: for each series, observed fraction inside the central interval
 /// (`y`) against the nominal level (`x`), both in [0, 1], with the ideal line.
-pub fn calibration(stem: &Path, fig: &Figure, curves: &[Series], header: &Header) -> Result<Written, ReportError> {
+pub fn calibration(
+    stem: &Path,
+    fig: &Figure,
+    curves: &[Series],
+    header: &Header,
+) -> Result<Written, ReportError> {
     check_nonempty(&fig.title, curves)?;
     let infos = curves.iter().map(|s| info(&s.label, &s.x, &s.y)).collect();
-    let curves: Vec<Series> = curves.iter().map(|s| Series { marker: Marker::LineAndPoints, ..s.clone() }).collect();
-    let d = Lines { fig, series: &curves, diagonal: true, fixed: Some(((0.0, 1.0), (0.0, 1.0))) };
+    let curves: Vec<Series> = curves
+        .iter()
+        .map(|s| Series {
+            marker: Marker::LineAndPoints,
+            ..s.clone()
+        })
+        .collect();
+    let d = Lines {
+        fig,
+        series: &curves,
+        diagonal: true,
+        fixed: Some(((0.0, 1.0), (0.0, 1.0))),
+    };
     render(stem, "calibration", fig, infos, &d, header)
 }
 
 /// Histogram of `values` in `bins` equal bins (non-finite values skipped).
-pub fn histogram(stem: &Path, fig: &Figure, values: &[f64], bins: usize, header: &Header) -> Result<Written, ReportError> {
+pub fn histogram(
+    stem: &Path,
+    fig: &Figure,
+    values: &[f64],
+    bins: usize,
+    header: &Header,
+) -> Result<Written, ReportError> {
     let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
     if finite.is_empty() || bins == 0 {
-        return Err(ReportError::BadInput { what: fig.title.clone(), message: "no finite values or zero bins".into() });
+        return Err(ReportError::BadInput {
+            what: fig.title.clone(),
+            message: "no finite values or zero bins".into(),
+        });
     }
     let lo = finite.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = finite.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let (lo, hi) = if hi > lo { (lo, hi) } else { (lo - 0.5, hi + 0.5) };
+    let (lo, hi) = if hi > lo {
+        (lo, hi)
+    } else {
+        (lo - 0.5, hi + 0.5)
+    };
     let w = (hi - lo) / bins as f64;
     let mut counts = vec![0usize; bins];
     for v in &finite {
@@ -478,18 +654,38 @@ pub fn histogram(stem: &Path, fig: &Figure, values: &[f64], bins: usize, header:
             chart
                 .draw_series(self.counts.iter().enumerate().map(|(i, &c)| {
                     let x = self.lo + self.w * i as f64;
-                    Rectangle::new([(x, 0.0), (x + self.w, c as f64)], colour(0).mix(0.75).filled())
+                    Rectangle::new(
+                        [(x, 0.0), (x + self.w, c as f64)],
+                        colour(0).mix(0.75).filled(),
+                    )
                 }))
                 .map_err(err)?;
             Ok(())
         }
     }
-    let infos = vec![SeriesInfo { label: "values".into(), points: finite.len(), skipped_non_finite: values.len() - finite.len() }];
-    render(stem, "histogram", fig, infos, &Hist { fig, lo, w, counts }, header)
+    let infos = vec![SeriesInfo {
+        label: "values".into(),
+        points: finite.len(),
+        skipped_non_finite: values.len() - finite.len(),
+    }];
+    render(
+        stem,
+        "histogram",
+        fig,
+        infos,
+        &Hist { fig, lo, w, counts },
+        header,
+    )
 }
 
 /// Draws a vertical colour bar for `[vmin, vmax]` in `area`.
-fn colour_bar<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, fig: &Figure, vmin: f64, vmax: f64, label: &str) -> Result<(), String> {
+fn colour_bar<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    fig: &Figure,
+    vmin: f64,
+    vmax: f64,
+    label: &str,
+) -> Result<(), String> {
     let mut chart = ChartBuilder::on(area)
         .margin_top(60)
         .margin_bottom(60)
@@ -512,7 +708,10 @@ fn colour_bar<DB: DrawingBackend>(area: &DrawingArea<DB, Shift>, fig: &Figure, v
         .draw_series((0..steps).map(|k| {
             let a = vmin + (vmax - vmin) * k as f64 / steps as f64;
             let b = vmin + (vmax - vmin) * (k + 1) as f64 / steps as f64;
-            Rectangle::new([(0.0, a), (1.0, b)], viridis((k as f64 + 0.5) / steps as f64).filled())
+            Rectangle::new(
+                [(0.0, a), (1.0, b)],
+                viridis((k as f64 + 0.5) / steps as f64).filled(),
+            )
         }))
         .map_err(err)?;
     Ok(())
@@ -552,9 +751,15 @@ pub fn heat_map(
     header: &Header,
 ) -> Result<Written, ReportError> {
     assert_eq!(values.len(), y_labels.len(), "one row per y label");
-    assert!(values.iter().all(|r| r.len() == x_labels.len()), "one column per x label");
+    assert!(
+        values.iter().all(|r| r.len() == x_labels.len()),
+        "one column per x label"
+    );
     if values.is_empty() || x_labels.is_empty() {
-        return Err(ReportError::BadInput { what: fig.title.clone(), message: "empty heat map".into() });
+        return Err(ReportError::BadInput {
+            what: fig.title.clone(),
+            message: "empty heat map".into(),
+        });
     }
     struct Heat<'a> {
         fig: &'a Figure,
@@ -589,11 +794,19 @@ pub fn heat_map(
                 .y_labels(ny.min(40))
                 .x_label_formatter(&|x| {
                     let i = (x - 0.5).round();
-                    if (x - 0.5 - i).abs() < 1e-6 && i >= 0.0 { xl.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
+                    if (x - 0.5 - i).abs() < 1e-6 && i >= 0.0 {
+                        xl.get(i as usize).cloned().unwrap_or_default()
+                    } else {
+                        String::new()
+                    }
                 })
                 .y_label_formatter(&|y| {
                     let i = (y - 0.5).round();
-                    if (y - 0.5 - i).abs() < 1e-6 && i >= 0.0 { yl.get(i as usize).cloned().unwrap_or_default() } else { String::new() }
+                    if (y - 0.5 - i).abs() < 1e-6 && i >= 0.0 {
+                        yl.get(i as usize).cloned().unwrap_or_default()
+                    } else {
+                        String::new()
+                    }
                 })
                 .label_style((FONT, font_px(fig, 14.0)))
                 .axis_desc_style((FONT, font_px(fig, 17.0)))
@@ -601,9 +814,18 @@ pub fn heat_map(
                 .map_err(err)?;
             for (r, row) in self.v.iter().enumerate() {
                 for (c, &v) in row.iter().enumerate() {
-                    let style = if v.is_finite() { viridis(normalise(v, vr)).filled() } else { RGBColor(220, 220, 220).filled() };
+                    let style = if v.is_finite() {
+                        viridis(normalise(v, vr)).filled()
+                    } else {
+                        RGBColor(220, 220, 220).filled()
+                    };
                     let (x, y) = (c as f64, r as f64);
-                    chart.draw_series(std::iter::once(Rectangle::new([(x, y), (x + 1.0, y + 1.0)], style))).map_err(err)?;
+                    chart
+                        .draw_series(std::iter::once(Rectangle::new(
+                            [(x, y), (x + 1.0, y + 1.0)],
+                            style,
+                        )))
+                        .map_err(err)?;
                     if self.labels {
                         let text = super::table::format_sig(v, 3);
                         let dark = v.is_finite() && normalise(v, vr) > 0.6;
@@ -614,25 +836,56 @@ pub fn heat_map(
                                 plotters::style::text_anchor::HPos::Center,
                                 plotters::style::text_anchor::VPos::Center,
                             ));
-                        chart.draw_series(std::iter::once(Text::new(text, (x + 0.5, y + 0.5), style))).map_err(err)?;
+                        chart
+                            .draw_series(std::iter::once(Text::new(
+                                text,
+                                (x + 0.5, y + 0.5),
+                                style,
+                            )))
+                            .map_err(err)?;
                     }
                 }
             }
             colour_bar(&bar, fig, vr.0, vr.1, self.colour_label)
         }
     }
-    let infos = vec![SeriesInfo { label: colour_label.into(), points: values.iter().flatten().filter(|v| v.is_finite()).count(), skipped_non_finite: values.iter().flatten().filter(|v| !v.is_finite()).count() }];
-    let d = Heat { fig, xl: x_labels, yl: y_labels, v: values, labels: cell_labels, colour_label };
+    let infos = vec![SeriesInfo {
+        label: colour_label.into(),
+        points: values.iter().flatten().filter(|v| v.is_finite()).count(),
+        skipped_non_finite: values.iter().flatten().filter(|v| !v.is_finite()).count(),
+    }];
+    let d = Heat {
+        fig,
+        xl: x_labels,
+        yl: y_labels,
+        v: values,
+        labels: cell_labels,
+        colour_label,
+    };
     render(stem, "heat_map", fig, infos, &d, header)
 }
 
 /// Track map: the path `(x, y)` (m) drawn in equal scale, each segment coloured by `value`,
 /// with a colour bar labelled `value_label`.
 #[track_caller]
-pub fn track_map(stem: &Path, fig: &Figure, x: &[f64], y: &[f64], value: &[f64], value_label: &str, header: &Header) -> Result<Written, ReportError> {
-    assert!(x.len() == y.len() && y.len() == value.len(), "x, y and value of equal length");
+pub fn track_map(
+    stem: &Path,
+    fig: &Figure,
+    x: &[f64],
+    y: &[f64],
+    value: &[f64],
+    value_label: &str,
+    header: &Header,
+) -> Result<Written, ReportError> {
+    assert!(
+        x.len() == y.len() && y.len() == value.len(),
+        "x, y and value of equal length"
+    );
     if x.len() < 2 {
-        return Err(ReportError::BadInput { what: fig.title.clone(), message: "a track map needs at least 2 points".into() });
+        return Err(ReportError::BadInput {
+            what: fig.title.clone(),
+            message: "a track map needs at least 2 points".into(),
+        });
     }
     struct Map<'a> {
         fig: &'a Figure,
@@ -650,7 +903,8 @@ pub fn track_map(stem: &Path, fig: &Figure, x: &[f64], y: &[f64], value: &[f64],
             let vr = value_range(self.v.iter().copied());
             let (mut xr, mut yr) = (range(self.x.iter().copied()), range(self.y.iter().copied()));
             // Equal scale: widen the shorter span to the plot area's aspect ratio.
-            let aspect = (w.saturating_sub(bar_w + 100)) as f64 / (h.saturating_sub(120)).max(1) as f64;
+            let aspect =
+                (w.saturating_sub(bar_w + 100)) as f64 / (h.saturating_sub(120)).max(1) as f64;
             let (sx, sy) = (xr.1 - xr.0, yr.1 - yr.0);
             if sx / sy < aspect {
                 let c = 0.5 * (xr.0 + xr.1);
@@ -678,17 +932,36 @@ pub fn track_map(stem: &Path, fig: &Figure, x: &[f64], y: &[f64], value: &[f64],
             let segs = (1..self.x.len()).filter_map(|i| {
                 let (a, b) = ((self.x[i - 1], self.y[i - 1]), (self.x[i], self.y[i]));
                 let v = 0.5 * (self.v[i - 1] + self.v[i]);
-                (a.0.is_finite() && a.1.is_finite() && b.0.is_finite() && b.1.is_finite()).then(|| {
-                    let c = if v.is_finite() { viridis(normalise(v, vr)) } else { RGBColor(180, 180, 180) };
-                    PathElement::new(vec![a, b], c.stroke_width(4))
-                })
+                (a.0.is_finite() && a.1.is_finite() && b.0.is_finite() && b.1.is_finite()).then(
+                    || {
+                        let c = if v.is_finite() {
+                            viridis(normalise(v, vr))
+                        } else {
+                            RGBColor(180, 180, 180)
+                        };
+                        PathElement::new(vec![a, b], c.stroke_width(4))
+                    },
+                )
             });
             chart.draw_series(segs).map_err(err)?;
             colour_bar(&bar, fig, vr.0, vr.1, self.label)
         }
     }
     let infos = vec![info(value_label, x, y)];
-    render(stem, "track_map", fig, infos, &Map { fig, x, y, v: value, label: value_label }, header)
+    render(
+        stem,
+        "track_map",
+        fig,
+        infos,
+        &Map {
+            fig,
+            x,
+            y,
+            v: value,
+            label: value_label,
+        },
+        header,
+    )
 }
 
 #[cfg(test)]
@@ -700,11 +973,17 @@ mod tests {
         assert_eq!(&png[..8], b"\x89PNG\r\n\x1a\n", "PNG signature");
         let svg = std::fs::read_to_string(&w.svg).unwrap();
         assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
-        let side: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&w.json).unwrap()).unwrap();
+        let side: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&w.json).unwrap()).unwrap();
         assert_eq!(side["header"]["schema"], "pitwall.report.figure");
         // No temporary files left behind.
         let dir = w.png.parent().unwrap();
-        assert!(std::fs::read_dir(dir).unwrap().all(|e| !e.unwrap().file_name().to_string_lossy().starts_with(".pitwall-")));
+        assert!(std::fs::read_dir(dir).unwrap().all(|e| {
+            !e.unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with(".pitwall-")
+        }));
     }
 
     #[test]
@@ -717,23 +996,79 @@ mod tests {
         let band = Series::line("GP mean", x.clone(), y.clone()).with_band(vec![0.2; 50]);
         let mut ys = y.clone();
         ys[3] = f64::NAN;
-        let w = line_plot(&dir.path().join("line"), &fig, &[band, Series::points("measured", x.clone(), ys)], &h).unwrap();
+        let w = line_plot(
+            &dir.path().join("line"),
+            &fig,
+            &[band, Series::points("measured", x.clone(), ys)],
+            &h,
+        )
+        .unwrap();
         check(&w);
-        let side: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&w.json).unwrap()).unwrap();
+        let side: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&w.json).unwrap()).unwrap();
         assert_eq!(side["series"][1]["skipped_non_finite"], 1);
         assert_eq!(side["kind"], "line");
-        check(&scatter(&dir.path().join("scatter"), &fig, &[Series::line("a", x.clone(), y.clone())], &h).unwrap());
-        check(&predicted_vs_measured(&dir.path().join("pvm"), &fig, &y, &x, Some(&[0.1; 50]), &h).unwrap());
+        check(
+            &scatter(
+                &dir.path().join("scatter"),
+                &fig,
+                &[Series::line("a", x.clone(), y.clone())],
+                &h,
+            )
+            .unwrap(),
+        );
+        check(
+            &predicted_vs_measured(&dir.path().join("pvm"), &fig, &y, &x, Some(&[0.1; 50]), &h)
+                .unwrap(),
+        );
         check(&histogram(&dir.path().join("hist"), &fig, &y, 12, &h).unwrap());
         let levels = vec![0.1, 0.5, 0.9];
-        check(&calibration(&dir.path().join("cal"), &fig, &[Series::line("y1", levels.clone(), vec![0.12, 0.48, 0.91])], &h).unwrap());
+        check(
+            &calibration(
+                &dir.path().join("cal"),
+                &fig,
+                &[Series::line("y1", levels.clone(), vec![0.12, 0.48, 0.91])],
+                &h,
+            )
+            .unwrap(),
+        );
         let labels = |n: usize| (0..n).map(|i| format!("c{i}")).collect::<Vec<_>>();
         let v = vec![vec![0.1, 0.5, f64::NAN], vec![1.0, -2.0, 3.0]];
-        check(&heat_map(&dir.path().join("heat"), &fig, &labels(3), &labels(2), &v, true, "value", &h).unwrap());
+        check(
+            &heat_map(
+                &dir.path().join("heat"),
+                &fig,
+                &labels(3),
+                &labels(2),
+                &v,
+                true,
+                "value",
+                &h,
+            )
+            .unwrap(),
+        );
         let t: Vec<f64> = (0..100).map(|i| i as f64 * 0.0628).collect();
-        let (tx, ty): (Vec<f64>, Vec<f64>) = t.iter().map(|a| (100.0 * a.cos(), 50.0 * a.sin())).unzip();
-        check(&track_map(&dir.path().join("track"), &fig, &tx, &ty, &t, "speed (m/s)", &h).unwrap());
-        let e = line_plot(&dir.path().join("empty"), &fig, &[Series::line("a", vec![f64::NAN], vec![1.0])], &h).unwrap_err();
+        let (tx, ty): (Vec<f64>, Vec<f64>) =
+            t.iter().map(|a| (100.0 * a.cos(), 50.0 * a.sin())).unzip();
+        check(
+            &track_map(
+                &dir.path().join("track"),
+                &fig,
+                &tx,
+                &ty,
+                &t,
+                "speed (m/s)",
+                &h,
+            )
+            .unwrap(),
+        );
+        let e = line_plot(
+            &dir.path().join("empty"),
+            &fig,
+            &[Series::line("a", vec![f64::NAN], vec![1.0])],
+            &h,
+        )
+        .unwrap_err();
         assert!(matches!(e, ReportError::BadInput { .. }), "{e}");
     }
 
@@ -743,7 +1078,13 @@ mod tests {
         // no usable font plotters would fail or draw nothing.
         let dir = tempfile::tempdir().unwrap();
         let fig = Figure::new("TITLE TEXT", "x", "y").with_size(400, 300);
-        let w = line_plot(&dir.path().join("t"), &fig, &[Series::line("", vec![0.0, 1.0], vec![0.0, 1.0])], &Header::new("pitwall.report.figure", 1)).unwrap();
+        let w = line_plot(
+            &dir.path().join("t"),
+            &fig,
+            &[Series::line("", vec![0.0, 1.0], vec![0.0, 1.0])],
+            &Header::new("pitwall.report.figure", 1),
+        )
+        .unwrap();
         let svg = std::fs::read_to_string(&w.svg).unwrap();
         assert!(svg.contains("TITLE TEXT"));
         assert!(std::fs::metadata(&w.png).unwrap().len() > 1000);

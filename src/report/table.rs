@@ -58,7 +58,11 @@ pub fn format_f64(v: f64) -> String {
 /// `v` with `digits` significant digits (for Markdown).
 pub fn format_sig(v: f64, digits: usize) -> String {
     if !v.is_finite() {
-        return if v.is_nan() { "–".into() } else { format!("{v}") };
+        return if v.is_nan() {
+            "–".into()
+        } else {
+            format!("{v}")
+        };
     }
     if v == 0.0 {
         return "0".into();
@@ -88,7 +92,11 @@ impl Table {
     #[track_caller]
     fn push(&mut self, name: &str, col: Column) {
         if let Some(first) = self.columns.first() {
-            assert_eq!(first.len(), col.len(), "column `{name}` has a different length");
+            assert_eq!(
+                first.len(),
+                col.len(),
+                "column `{name}` has a different length"
+            );
         }
         self.names.push(name.to_string());
         self.columns.push(col);
@@ -127,7 +135,10 @@ impl Table {
 
     /// The column called `name`.
     pub fn column(&self, name: &str) -> Option<&Column> {
-        self.names.iter().position(|n| n == name).map(|i| &self.columns[i])
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .map(|i| &self.columns[i])
     }
 
     fn cell(&self, c: usize, r: usize, digits: Option<usize>) -> String {
@@ -148,7 +159,9 @@ impl Table {
         s.push_str(&names.join(","));
         s.push('\n');
         for r in 0..self.n_rows() {
-            let row: Vec<String> = (0..self.columns.len()).map(|c| csv_field(&self.cell(c, r, None))).collect();
+            let row: Vec<String> = (0..self.columns.len())
+                .map(|c| csv_field(&self.cell(c, r, None)))
+                .collect();
             s.push_str(&row.join(","));
             s.push('\n');
         }
@@ -161,15 +174,31 @@ impl Table {
         s.push_str(&header.to_comment_block());
         s.push_str("-->\n\n");
         let esc = |t: &str| t.replace('|', "\\|");
-        let _ = writeln!(s, "| {} |", self.names.iter().map(|n| esc(n)).collect::<Vec<_>>().join(" | "));
+        let _ = writeln!(
+            s,
+            "| {} |",
+            self.names
+                .iter()
+                .map(|n| esc(n))
+                .collect::<Vec<_>>()
+                .join(" | ")
+        );
         let align: Vec<&str> = self
             .columns
             .iter()
-            .map(|c| if matches!(c, Column::Str(_)) { "---" } else { "---:" })
+            .map(|c| {
+                if matches!(c, Column::Str(_)) {
+                    "---"
+                } else {
+                    "---:"
+                }
+            })
             .collect();
         let _ = writeln!(s, "|{}|", align.join("|"));
         for r in 0..self.n_rows() {
-            let row: Vec<String> = (0..self.columns.len()).map(|c| esc(&self.cell(c, r, Some(digits)))).collect();
+            let row: Vec<String> = (0..self.columns.len())
+                .map(|c| esc(&self.cell(c, r, Some(digits))))
+                .collect();
             let _ = writeln!(s, "| {} |", row.join(" | "));
         }
         s
@@ -177,22 +206,40 @@ impl Table {
 
     /// Writes CSV atomically.
     pub fn write_csv(&self, path: &Path, header: &Header) -> Result<(), ReportError> {
-        Ok(artefact::write_bytes_atomic(path, self.to_csv_string(header).as_bytes())?)
+        Ok(artefact::write_bytes_atomic(
+            path,
+            self.to_csv_string(header).as_bytes(),
+        )?)
     }
 
     /// Writes Markdown atomically.
-    pub fn write_markdown(&self, path: &Path, header: &Header, digits: usize) -> Result<(), ReportError> {
-        Ok(artefact::write_bytes_atomic(path, self.to_markdown_string(header, digits).as_bytes())?)
+    pub fn write_markdown(
+        &self,
+        path: &Path,
+        header: &Header,
+        digits: usize,
+    ) -> Result<(), ReportError> {
+        Ok(artefact::write_bytes_atomic(
+            path,
+            self.to_markdown_string(header, digits).as_bytes(),
+        )?)
     }
 }
 
 /// Reads a CSV (`.csv`, `#` lines skipped) or Parquet (`.parquet`) file.
 pub fn read_table(path: &Path) -> Result<DataFrame, ReportError> {
-    let read = |message: String| ReportError::Read { path: path.to_path_buf(), message };
+    let read = |message: String| ReportError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
     if !path.exists() {
         return Err(read("no such file".into()));
     }
-    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("").to_ascii_lowercase();
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
     match ext.as_str() {
         "csv" | "txt" | "tsv" => {
             let sep = if ext == "tsv" { b'\t' } else { b',' };
@@ -206,15 +253,22 @@ pub fn read_table(path: &Path) -> Result<DataFrame, ReportError> {
         }
         "parquet" | "pq" => {
             let f = std::fs::File::open(path).map_err(|e| read(e.to_string()))?;
-            ParquetReader::new(f).finish().map_err(|e| read(format!("not a readable Parquet file ({e})")))
+            ParquetReader::new(f)
+                .finish()
+                .map_err(|e| read(format!("not a readable Parquet file ({e})")))
         }
-        _ => Err(read(format!("unknown table type `.{ext}`: pass a .csv or .parquet file"))),
+        _ => Err(read(format!(
+            "unknown table type `.{ext}`: pass a .csv or .parquet file"
+        ))),
     }
 }
 
 /// Column names of a table.
 pub fn column_names(df: &DataFrame) -> Vec<String> {
-    df.get_column_names().iter().map(|s| s.to_string()).collect()
+    df.get_column_names()
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
 }
 
 /// Whether the table has a column `name`.
@@ -233,13 +287,31 @@ fn missing(df: &DataFrame, path: &Path, name: &str, hint: &str) -> ReportError {
 
 /// A numeric column as f64; nulls and non-numeric text are errors naming the row.
 /// `hint` completes the missing-column message (e.g. "pass `--features` with existing columns").
-pub fn column_f64(df: &DataFrame, path: &Path, name: &str, hint: &str) -> Result<Vec<f64>, ReportError> {
+pub fn column_f64(
+    df: &DataFrame,
+    path: &Path,
+    name: &str,
+    hint: &str,
+) -> Result<Vec<f64>, ReportError> {
     let col = df.column(name).map_err(|_| missing(df, path, name, hint))?;
-    let bad = |row: usize, message: String| ReportError::BadValue { path: path.to_path_buf(), column: name.to_string(), row, message };
+    let bad = |row: usize, message: String| ReportError::BadValue {
+        path: path.to_path_buf(),
+        column: name.to_string(),
+        row,
+        message,
+    };
     if !col.dtype().is_primitive_numeric() && !col.dtype().is_bool() {
-        return Err(bad(0, format!("type {} is not numeric: choose a numeric column", col.dtype())));
+        return Err(bad(
+            0,
+            format!(
+                "type {} is not numeric: choose a numeric column",
+                col.dtype()
+            ),
+        ));
     }
-    let cast = col.cast(&DataType::Float64).map_err(|e| bad(0, e.to_string()))?;
+    let cast = col
+        .cast(&DataType::Float64)
+        .map_err(|e| bad(0, e.to_string()))?;
     let ca = cast.f64().map_err(|e| bad(0, e.to_string()))?;
     ca.iter()
         .enumerate()
@@ -248,13 +320,28 @@ pub fn column_f64(df: &DataFrame, path: &Path, name: &str, hint: &str) -> Result
 }
 
 /// An integer column (e.g. `lap`); nulls are errors.
-pub fn column_i64(df: &DataFrame, path: &Path, name: &str, hint: &str) -> Result<Vec<i64>, ReportError> {
+pub fn column_i64(
+    df: &DataFrame,
+    path: &Path,
+    name: &str,
+    hint: &str,
+) -> Result<Vec<i64>, ReportError> {
     let col = df.column(name).map_err(|_| missing(df, path, name, hint))?;
-    let bad = |row: usize, message: String| ReportError::BadValue { path: path.to_path_buf(), column: name.to_string(), row, message };
+    let bad = |row: usize, message: String| ReportError::BadValue {
+        path: path.to_path_buf(),
+        column: name.to_string(),
+        row,
+        message,
+    };
     if !col.dtype().is_integer() {
-        return Err(bad(0, format!("type {} is not an integer type", col.dtype())));
+        return Err(bad(
+            0,
+            format!("type {} is not an integer type", col.dtype()),
+        ));
     }
-    let cast = col.cast(&DataType::Int64).map_err(|e| bad(0, e.to_string()))?;
+    let cast = col
+        .cast(&DataType::Int64)
+        .map_err(|e| bad(0, e.to_string()))?;
     let ca = cast.i64().map_err(|e| bad(0, e.to_string()))?;
     ca.iter()
         .enumerate()
@@ -263,14 +350,21 @@ pub fn column_i64(df: &DataFrame, path: &Path, name: &str, hint: &str) -> Result
 }
 
 /// A text column; nulls become empty strings.
-pub fn column_str(df: &DataFrame, path: &Path, name: &str, hint: &str) -> Result<Vec<String>, ReportError> {
+pub fn column_str(
+    df: &DataFrame,
+    path: &Path,
+    name: &str,
+    hint: &str,
+) -> Result<Vec<String>, ReportError> {
     let col = df.column(name).map_err(|_| missing(df, path, name, hint))?;
-    let cast = col.cast(&DataType::String).map_err(|e| ReportError::BadValue {
-        path: path.to_path_buf(),
-        column: name.to_string(),
-        row: 0,
-        message: e.to_string(),
-    })?;
+    let cast = col
+        .cast(&DataType::String)
+        .map_err(|e| ReportError::BadValue {
+            path: path.to_path_buf(),
+            column: name.to_string(),
+            row: 0,
+            message: e.to_string(),
+        })?;
     let ca = cast.str().expect("cast to String gives a string column");
     Ok(ca.iter().map(|v| v.unwrap_or("").to_string()).collect())
 }
@@ -283,7 +377,10 @@ pub fn query(path: &Path, sql: &str) -> Result<DataFrame, ReportError> {
     ctx.register("t", df.lazy());
     ctx.execute(sql)
         .and_then(|lf| lf.collect())
-        .map_err(|e| ReportError::Read { path: path.to_path_buf(), message: format!("SQL query failed ({e}): {sql}") })
+        .map_err(|e| ReportError::Read {
+            path: path.to_path_buf(),
+            message: format!("SQL query failed ({e}): {sql}"),
+        })
 }
 
 #[cfg(test)]
@@ -306,16 +403,26 @@ mod tests {
         let h = Header::new("pitwall.test", 1);
         sample().write_csv(&p, &h).unwrap();
         let text = std::fs::read_to_string(&p).unwrap();
-        assert!(text.starts_with("# schema: pitwall.test\n# version: 1\n"), "{text}");
+        assert!(
+            text.starts_with("# schema: pitwall.test\n# version: 1\n"),
+            "{text}"
+        );
         assert!(text.contains("\"a,b\",1e-7,4,-0.5"), "{text}");
         let df = read_table(&p).unwrap();
         assert_eq!(column_f64(&df, &p, "rmse", "").unwrap(), vec![0.15, 1e-7]);
         assert_eq!(column_i64(&df, &p, "n", "").unwrap(), vec![3, 4]);
-        assert_eq!(column_str(&df, &p, "output", "").unwrap(), vec!["y1", "a,b"]);
+        assert_eq!(
+            column_str(&df, &p, "output", "").unwrap(),
+            vec!["y1", "a,b"]
+        );
         let e = column_f64(&df, &p, "nlpd", "").unwrap_err();
         assert!(matches!(&e, ReportError::BadValue { row: 0, .. }), "{e}");
         let e = column_f64(&df, &p, "vy", "pass --features with existing columns").unwrap_err();
-        assert!(e.to_string().contains("no column `vy`") && e.to_string().contains("output, rmse, n, nlpd"), "{e}");
+        assert!(
+            e.to_string().contains("no column `vy`")
+                && e.to_string().contains("output, rmse, n, nlpd"),
+            "{e}"
+        );
         let e = column_f64(&df, &p, "output", "").unwrap_err();
         assert!(e.to_string().contains("not numeric"), "{e}");
         let q = query(&p, "SELECT sum(n) AS s FROM t").unwrap();
@@ -326,7 +433,12 @@ mod tests {
     fn markdown_hides_the_header_and_formats_digits() {
         let md = sample().to_markdown_string(&Header::new("pitwall.test", 1), 3);
         assert!(md.starts_with("<!--\n# schema: pitwall.test\n"), "{md}");
-        assert!(md.contains("| output | rmse | n | nlpd |\n|---|---:|---:|---:|\n| y1 | 0.150 | 3 | – |"), "{md}");
+        assert!(
+            md.contains(
+                "| output | rmse | n | nlpd |\n|---|---:|---:|---:|\n| y1 | 0.150 | 3 | – |"
+            ),
+            "{md}"
+        );
         assert!(md.contains("| a,b | 1.00e-7 | 4 | -0.500 |"), "{md}");
     }
 
@@ -334,10 +446,16 @@ mod tests {
     fn unreadable_files_are_named() {
         let dir = tempfile::tempdir().unwrap();
         let e = read_table(&dir.path().join("nope.csv")).unwrap_err();
-        assert!(e.to_string().contains("nope.csv") && e.to_string().contains("no such file"), "{e}");
+        assert!(
+            e.to_string().contains("nope.csv") && e.to_string().contains("no such file"),
+            "{e}"
+        );
         let p = dir.path().join("x.json");
         std::fs::write(&p, "{}").unwrap();
         let e = read_table(&p).unwrap_err();
-        assert!(e.to_string().contains("pass a .csv or .parquet file"), "{e}");
+        assert!(
+            e.to_string().contains("pass a .csv or .parquet file"),
+            "{e}"
+        );
     }
 }
