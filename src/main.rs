@@ -27,6 +27,8 @@ enum Command {
     Query(cli::query::Args),
     /// Simulate and record laps of the high-fidelity plant with the baseline driver.
     Sim(cli::sim::Args),
+    /// Fit, validate or use Gaussian-process compensation models.
+    Gp(cli::gp::Args),
 }
 
 fn main() -> ExitCode {
@@ -36,6 +38,7 @@ fn main() -> ExitCode {
         Command::Ingest(a) => cli::ingest::run(a),
         Command::Query(a) => cli::query::run(a),
         Command::Sim(a) => cli::sim::run(a),
+        Command::Gp(a) => cli::gp::run(a),
     };
     cli::finish(result)
 }
