@@ -29,6 +29,12 @@ enum Command {
     Sim(cli::sim::Args),
     /// Fit, validate or use Gaussian-process compensation models.
     Gp(cli::gp::Args),
+    /// Planning and MPC residuals of the nominal model on recorded laps.
+    Residuals(cli::residuals::Args),
+    /// Score and select GP features from a residual table.
+    Features(cli::features::Args),
+    /// Identify the nominal model's parameters from recorded laps.
+    Sysid(cli::sysid::Args),
 }
 
 fn main() -> ExitCode {
@@ -39,6 +45,9 @@ fn main() -> ExitCode {
         Command::Query(a) => cli::query::run(a),
         Command::Sim(a) => cli::sim::run(a),
         Command::Gp(a) => cli::gp::run(a),
+        Command::Residuals(a) => cli::residuals::run(a),
+        Command::Features(a) => cli::features::run(a),
+        Command::Sysid(a) => cli::sysid::run(a),
     };
     cli::finish(result)
 }

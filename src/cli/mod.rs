@@ -1,10 +1,13 @@
 //! Subcommand glue: one file per subcommand, each with `Args` and `run`.
 
+pub mod features;
 pub mod gp;
 pub mod info;
 pub mod ingest;
 pub mod query;
+pub mod residuals;
 pub mod sim;
+pub mod sysid;
 
 use std::process::ExitCode;
 

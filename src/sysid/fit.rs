@@ -53,9 +53,11 @@ pub struct SysidConfig {
     /// Extra equation-error passes with weights `1 / RMS` re-estimated at the solution;
     /// default 2.
     pub reweight_passes: usize,
-    /// Simulation-error refinement; default off (`Some` with 1 s windows is the usual
-    /// setting). Its nodes are pinned to the measured states, so noise on those states
-    /// enters every residual of a window: its standard errors are optimistic.
+    /// Simulation-error refinement; default on, 1 s windows. It uses no differentiated data,
+    /// so it is free of the bias that smoothed (Savitzky–Golay) derivatives give the equation
+    /// error when inputs step at the control rate. Its nodes are pinned to the measured
+    /// states, so noise on those states enters every residual of a window: its standard
+    /// errors are optimistic on noisy data.
     pub shooting: Option<ShootingConfig>,
     /// Samples required per free parameter; default 20.
     pub samples_per_param: usize,
@@ -78,7 +80,10 @@ impl Default for SysidConfig {
             fit_states: [true, true, true, false, false, false],
             max_iters: 100,
             reweight_passes: 2,
-            shooting: None,
+            shooting: Some(ShootingConfig {
+                horizon_s: 1.0,
+                max_iters: 30,
+            }),
             samples_per_param: 20,
             tol_cost_rel: 1e-10,
             tol_step: 1e-8,

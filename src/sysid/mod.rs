@@ -15,12 +15,15 @@
 //!    dimensionless `p` ([`params`]), solved by Levenberg–Marquardt ([`lm`]) through argmin's
 //!    `Executor`, then re-solved with `w_j = 1 / RMS_j` re-estimated at the solution (each
 //!    state counts by its own noise level, not its units).
-//! 2. **Simulation error** over short horizons (optional, off by default; `--shooting-horizon
-//!    1` in the CLI): windows start from the measured state and are integrated with RK4 and
-//!    the recorded inputs; the same solver refines `p` ([`problem`]). It weighs the model by
-//!    what it predicts over a horizon rather than by its derivatives; because its nodes are
-//!    pinned to the (noisy) measured states, its residuals within a window are correlated and
-//!    its standard errors are optimistic.
+//! 2. **Simulation error** over short horizons (default 1 s; `--shooting-horizon 0` skips
+//!    it): windows start from the measured state and are integrated with RK4 and the
+//!    recorded inputs; the same solver refines `p` ([`problem`]). It uses no differentiated
+//!    data. That matters: Savitzky–Golay derivatives smooth the jumps of `xdot` at the steps
+//!    of a 20 Hz command, which the equation error then explains with the wrong parameters
+//!    (on laps of the plant with every effect off, equation error alone put the yaw inertia
+//!    19 % high and the drag 27 % low; the refinement brought both within 0.2 %). Its nodes
+//!    are pinned to the measured (noisy) states, so residuals within a window are correlated
+//!    and its standard errors are optimistic.
 //! 3. **Uncertainty**: `Cov(p) = s^2 (J^T W J)^-1` with `s^2 = 2 c / (N - n)` at the solution
 //!    (Gauss–Newton covariance), mapped to `theta` by the transform's derivative; the
 //!    correlation matrix follows. Samples are correlated in time (Savitzky–Golay derivatives),

@@ -346,6 +346,9 @@ pub fn parse_free(list: &str) -> Result<Vec<ParamId>, SysidError> {
     Ok(set)
 }
 
+/// Largest `|p|` of the non-affine maps.
+const P_MAX: f64 = 30.0;
+
 /// A free parameter with its start and transform.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Scaled {
@@ -375,9 +378,15 @@ impl Scaled {
         }
     }
 
-    /// `theta(p)` and `d theta / d p`.
+    /// `theta(p)` and `d theta / d p`. `p` is held within +-30 for the bounded maps, where
+    /// `theta` is within 1e-13 of its bound but still strictly inside it (so that the vehicle
+    /// file validates), and the derivative is 0 beyond.
     pub fn eval(&self, p: f64) -> (f64, f64) {
         let t0 = self.theta0;
+        if !matches!(self.transform, Transform::Affine { .. }) && p.abs() > P_MAX {
+            let (v, _) = self.eval(p.clamp(-P_MAX, P_MAX));
+            return (v, 0.0);
+        }
         match self.transform {
             Transform::Log => {
                 let v = t0 * p.exp();
@@ -470,10 +479,9 @@ mod tests {
         }
         // Bounds hold however far p goes.
         let c = Scaled::new(ParamId::FrontC, 1.6);
-        assert!(c.eval(50.0).0 <= 2.0 && c.eval(-50.0).0 >= 0.0);
+        assert!(c.eval(50.0).0 < 2.0 && c.eval(-50.0).0 > 0.0);
         let e = Scaled::new(ParamId::FrontE, 0.0);
-        // (At p = -50 the distance to the bound, e^-50, is below f64 resolution at 1.)
-        assert!(e.eval(-20.0).0 < 1.0);
+        assert!(e.eval(-50.0).0 < 1.0);
     }
 
     #[test]

@@ -93,7 +93,13 @@ fn recovers_every_parameter_from_noise_free_laps_and_30_percent_off() {
     let truth = truth();
     let data = laps(&truth, 3, 7, false);
     let free = parse_free(DEFAULT_FREE).unwrap();
-    let r = identify(&data, &perturbed(&truth), &free, &SysidConfig::default()).unwrap();
+    // Equation error alone: exact derivatives make it exact (the refinement integrates with
+    // its own step, see `shooting_refinement_keeps_a_noise_free_fit_at_the_truth`).
+    let cfg = SysidConfig {
+        shooting: None,
+        ..Default::default()
+    };
+    let r = identify(&data, &perturbed(&truth), &free, &cfg).unwrap();
     print(&r, &truth);
     assert!(r.converged);
     assert!(r.identifiability.identifiable);
@@ -115,7 +121,14 @@ fn with_noise_recovers_the_parameters_and_reaches_the_noise_floor() {
     let truth = truth();
     let data = noisy_laps(&truth, 3, 7);
     let free = parse_free(DEFAULT_FREE).unwrap();
-    let r = identify(&data, &perturbed(&truth), &free, &SysidConfig::default()).unwrap();
+    // The derivative columns here are exact plus white noise (no smoothing), the case the
+    // equation error is unbiased for; the refinement's pinned noisy nodes would only add
+    // correlated errors.
+    let cfg = SysidConfig {
+        shooting: None,
+        ..Default::default()
+    };
+    let r = identify(&data, &perturbed(&truth), &free, &cfg).unwrap();
     print(&r, &truth);
     assert!(r.converged, "{:#?}", r.warnings);
     let mut failures = Vec::new();
@@ -190,7 +203,11 @@ fn mild_laps_do_not_determine_the_front_tyre_shape_and_say_so() {
     };
     let data = generate(&truth, &Track::builtin_default(), &cfg, None);
     let free = parse_free(DEFAULT_FREE).unwrap();
-    let r = identify(&data, &truth, &free, &SysidConfig::default()).unwrap();
+    let cfg = SysidConfig {
+        shooting: None,
+        ..Default::default()
+    };
+    let r = identify(&data, &truth, &free, &cfg).unwrap();
     print(&r, &truth);
     // Below 0.8 mu g the front slip stays under half its peak value: B, C and E trade off.
     let names: Vec<&str> = r
