@@ -21,7 +21,8 @@ use crate::vehicle::{Model, ModelParams, VehicleParams, signals};
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Holdout {
-    /// The last lap (the last complete one if any), when there are at least two laps.
+    /// The last complete lap when there are two or more, else the last lap (when there are
+    /// at least two laps).
     Last,
     /// None: validate on the training data (said so in the result).
     None,
@@ -572,7 +573,12 @@ pub fn identify(
                     .copied()
                     .filter(|l| (0..data.len()).any(|i| data.lap[i] == *l && data.lap_complete[i]))
                     .collect();
-                vec![*complete.last().unwrap_or(laps.last().expect("two laps"))]
+                // The last complete lap, unless it is the only one (then fitting needs it).
+                if complete.len() >= 2 {
+                    vec![*complete.last().expect("two complete laps")]
+                } else {
+                    vec![*laps.last().expect("two laps")]
+                }
             }
         }
     };
@@ -835,6 +841,18 @@ pub fn identify(
             std_err: std_theta[i],
         })
         .collect();
+    for (s, e) in scaled.iter().zip(&parameters) {
+        if let Some(u) = s.position(e.value)
+            && !(1e-3..=1.0 - 1e-3).contains(&u)
+        {
+            warnings.push(format!(
+                "`{}` = {} is at its {} bound: the data push it out of the plausible range, a sign                  of a model error (a missing effect, a lag or bias in the log) or of a parameter                  the data do not excite",
+                e.name,
+                e.value,
+                if u < 0.5 { "lower" } else { "upper" }
+            ));
+        }
+    }
     for e in &parameters {
         let rel = e.std_err / e.value.abs().max(1e-12);
         if identifiable && rel > config.max_rel_std_err {

@@ -2,11 +2,12 @@
 //! file, and the scaling transforms that keep them in range.
 //!
 //! The optimiser works on dimensionless `p` with `p = 0` at the starting value and a unit of
-//! `p` about a relative change of one (a well-conditioned problem whatever the units):
-//! positive parameters `theta = theta0 exp(p)`; bounded ones (Pacejka `C` in (0, 2), shares in
-//! (0, 1)) through a logistic map; Pacejka `E < 1` as `theta = 1 - (1 - E0) exp(p)`; the
-//! ellipse exponent `n >= 1` as `1 + (n0 - 1) exp(p)`; the steering offset additively in units
-//! of 0.01 rad. Bounds hold by construction, so the solver is unconstrained.
+//! `p` about a relative change of order one (a well-conditioned problem whatever the units):
+//! positive parameters through a logistic map of `ln theta` between physically plausible
+//! bounds ([`ParamId::transform`]); Pacejka `C` in (0.3, 2), `E` in (-10, 1), shares in
+//! (0, 1) and the ellipse exponent in (1, 20) through a logistic map of `theta`; the steering
+//! offset additively in units of 0.01 rad. Bounds hold by construction, so the solver is
+//! unconstrained.
 
 use serde::{Deserialize, Serialize};
 
@@ -63,6 +64,14 @@ pub enum Transform {
     Above {
         /// Lower bound.
         lo: f64,
+    },
+    /// `ln theta = ln lo + (ln hi - ln lo) sigma(p + p0)`: positive and within `[lo, hi]`,
+    /// with unit steps in `p` about relative changes of `theta`.
+    LogBounded {
+        /// Lower bound (> 0).
+        lo: f64,
+        /// Upper bound.
+        hi: f64,
     },
     /// `theta = theta0 + scale p`.
     Affine {
@@ -140,16 +149,39 @@ impl ParamId {
         }
     }
 
-    /// The transform from `p`.
-    pub fn transform(self) -> Transform {
+    /// The transform from `p` for a start at `start`: physically plausible bounds, wide
+    /// enough not to matter for a sensible car, that stop a fit on data the model cannot
+    /// explain from running off to `1e14` (it then sits on a bound, and a warning says so).
+    /// Relative bounds (x/5 .. x5) for inertia and power, (x/2 .. x2) for mass and geometry.
+    pub fn transform(self, start: f64) -> Transform {
+        let s = start.abs();
+        let lb = |lo: f64, hi: f64| Transform::LogBounded {
+            lo: lo.min(s / 2.0).max(1e-12),
+            hi: hi.max(2.0 * s),
+        };
         match self {
-            Self::FrontC | Self::RearC => Transform::Logistic { lo: 0.0, hi: 2.0 },
-            Self::AeroBalanceFront => Transform::Logistic { lo: 0.0, hi: 1.0 },
-            Self::KLoad => Transform::Logistic { lo: 0.0, hi: 1.0 },
-            Self::FrontE | Self::RearE => Transform::Below { hi: 1.0 },
-            Self::EllipseExponent => Transform::Above { lo: 1.0 },
+            Self::Mass | Self::Lf | Self::Lr => lb(s / 2.0, 2.0 * s),
+            Self::Izz | Self::PMax => lb(s / 5.0, 5.0 * s),
+            Self::Cxw => lb(1e-4, 5.0),
+            Self::Rx => lb(1.0, 5000.0),
+            Self::FrontB | Self::RearB => lb(0.5, 50.0),
+            Self::FrontMu | Self::RearMu => lb(0.1, 4.0),
+            Self::ClA => lb(1e-3, 20.0),
+            Self::HCg => lb(0.01, 3.0),
+            Self::FrontC | Self::RearC => Transform::Logistic {
+                lo: 0.3f64.min(s / 2.0),
+                hi: 2.0,
+            },
+            Self::FrontE | Self::RearE => Transform::Logistic {
+                lo: (-10.0f64).min(start - 1.0),
+                hi: 1.0,
+            },
+            Self::AeroBalanceFront | Self::KLoad => Transform::Logistic { lo: 0.0, hi: 1.0 },
+            Self::EllipseExponent => Transform::Logistic {
+                lo: 1.0,
+                hi: 20.0f64.max(2.0 * s),
+            },
             Self::SteerOffset => Transform::Affine { scale: 0.01 },
-            _ => Transform::Log,
         }
     }
 
@@ -363,9 +395,17 @@ pub struct Scaled {
 impl Scaled {
     /// Scaling for `id` starting at `value` (moved off a bound to a typical value if needed).
     pub fn new(id: ParamId, value: f64) -> Self {
-        let transform = id.transform();
+        let value = if value.abs() > 0.0
+            || matches!(id, ParamId::FrontE | ParamId::RearE | ParamId::SteerOffset)
+        {
+            value
+        } else {
+            id.typical()
+        };
+        let transform = id.transform(value);
         let theta0 = match transform {
             Transform::Log if value <= 0.0 => id.typical(),
+            Transform::LogBounded { lo, hi } if value <= lo || value >= hi => (lo * hi).sqrt(),
             Transform::Logistic { lo, hi } if value <= lo || value >= hi => (lo + hi) / 2.0,
             Transform::Below { hi } if value >= hi => hi - 0.5,
             Transform::Above { lo } if value <= lo => id.typical().max(lo + 0.5),
@@ -398,6 +438,14 @@ impl Scaled {
                 let s = 1.0 / (1.0 + (-z).exp());
                 (lo + (hi - lo) * s, (hi - lo) * s * (1.0 - s))
             }
+            Transform::LogBounded { lo, hi } => {
+                let (a, b) = (lo.ln(), hi.ln());
+                let u0 = (t0.ln() - a) / (b - a);
+                let z = p + (u0 / (1.0 - u0)).ln();
+                let s = 1.0 / (1.0 + (-z).exp());
+                let v = (a + (b - a) * s).exp();
+                (v, v * (b - a) * s * (1.0 - s))
+            }
             Transform::Below { hi } => {
                 let d = (hi - t0) * p.exp();
                 (hi - d, -d)
@@ -410,6 +458,16 @@ impl Scaled {
         }
     }
 
+    /// Where `theta` sits between the bounds of a bounded map (0 at the lower, 1 at the upper
+    /// bound, in the map's own scale), or `None` for an unbounded map.
+    pub fn position(&self, theta: f64) -> Option<f64> {
+        match self.transform {
+            Transform::Logistic { lo, hi } => Some((theta - lo) / (hi - lo)),
+            Transform::LogBounded { lo, hi } => Some((theta.ln() - lo.ln()) / (hi.ln() - lo.ln())),
+            _ => None,
+        }
+    }
+
     /// The `p` of `theta` (inverse of [`Scaled::eval`]; `theta` inside the bounds).
     pub fn p_of(&self, theta: f64) -> f64 {
         let t0 = self.theta0;
@@ -418,6 +476,12 @@ impl Scaled {
             Transform::Logistic { lo, hi } => {
                 let u = (theta - lo) / (hi - lo);
                 let u0 = (t0 - lo) / (hi - lo);
+                (u / (1.0 - u)).ln() - (u0 / (1.0 - u0)).ln()
+            }
+            Transform::LogBounded { lo, hi } => {
+                let (a, b) = (lo.ln(), hi.ln());
+                let u = (theta.ln() - a) / (b - a);
+                let u0 = (t0.ln() - a) / (b - a);
                 (u / (1.0 - u)).ln() - (u0 / (1.0 - u0)).ln()
             }
             Transform::Below { hi } => ((hi - theta) / (hi - t0)).ln(),
