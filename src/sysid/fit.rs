@@ -17,6 +17,9 @@ use super::problem::{
 use crate::residual::{LapData, SampledRoad};
 use crate::vehicle::{Model, ModelParams, VehicleParams, signals};
 
+/// Shooting windows `(first row, rows)`.
+type Windows = Vec<(usize, usize)>;
+
 /// Which laps are held out for validation.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -677,7 +680,8 @@ pub fn identify(
     }
 
     // Stage 2: simulation error over short horizons.
-    let mut final_shooting: Option<(Vec<(usize, usize)>, [f64; 6])> = None;
+    // The refinement's windows and weights, when it ran (for the covariance).
+    let mut final_shooting: Option<(Windows, [f64; 6])> = None;
     if let Some(sh) = &config.shooting {
         if model.relaxation_length_m.is_some() {
             warnings.push(
@@ -846,7 +850,9 @@ pub fn identify(
             && !(1e-3..=1.0 - 1e-3).contains(&u)
         {
             warnings.push(format!(
-                "`{}` = {} is at its {} bound: the data push it out of the plausible range, a sign                  of a model error (a missing effect, a lag or bias in the log) or of a parameter                  the data do not excite",
+                "`{}` = {} is at its {} bound: the data push it out of the plausible range, a sign \
+                 of a model error (a missing effect, a lag or bias in the log) or of a parameter \
+                 the data do not excite",
                 e.name,
                 e.value,
                 if u < 0.5 { "lower" } else { "upper" }
