@@ -522,6 +522,12 @@ fn compare_with_paper(
             reference.join(", "),
             paper_score
         ));
+        if missing.is_empty() {
+            text.push(
+                "All of the paper's features are selected; the residual also depends on others."
+                    .to_string(),
+            );
+        }
         for m in &missing {
             if m.gain_if_added.is_nan() {
                 text.push(format!("`{}` is not among the candidates.", m.feature));
