@@ -21,12 +21,33 @@ struct Cli {
 enum Command {
     /// Print version and build information.
     Info(cli::info::Args),
+    /// Turn recorded logs (MCAP, ROS 2 bags, CSV, Parquet) into a lap table.
+    Ingest(cli::ingest::Args),
+    /// Run a SQL query over lap tables.
+    Query(cli::query::Args),
+    /// Simulate and record laps of the high-fidelity plant with the baseline driver.
+    Sim(cli::sim::Args),
+    /// Fit, validate or use Gaussian-process compensation models.
+    Gp(cli::gp::Args),
+    /// Planning and MPC residuals of the nominal model on recorded laps.
+    Residuals(cli::residuals::Args),
+    /// Score and select GP features from a residual table.
+    Features(cli::features::Args),
+    /// Identify the nominal model's parameters from recorded laps.
+    Sysid(cli::sysid::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(a) => cli::info::run(a),
+        Command::Ingest(a) => cli::ingest::run(a),
+        Command::Query(a) => cli::query::run(a),
+        Command::Sim(a) => cli::sim::run(a),
+        Command::Gp(a) => cli::gp::run(a),
+        Command::Residuals(a) => cli::residuals::run(a),
+        Command::Features(a) => cli::features::run(a),
+        Command::Sysid(a) => cli::sysid::run(a),
     };
     cli::finish(result)
 }
