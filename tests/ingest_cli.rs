@@ -7,8 +7,8 @@ use std::process::Command;
 
 use pitwall::artefact::Header;
 use pitwall::log::{
-    self, ControlSample, LapTable, McapOptions, RawLog, ReadOptions, StateSample, mcap_json, ros2, table, tabular,
-    write_log, write_ros2_mcap,
+    self, ControlSample, LapTable, McapOptions, RawLog, ReadOptions, StateSample, mcap_json, ros2,
+    table, tabular, write_log, write_ros2_mcap,
 };
 use pitwall::track::Track;
 use proptest::prelude::*;
@@ -18,7 +18,9 @@ fn bin() -> Command {
 }
 
 fn data(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data").join(name)
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data")
+        .join(name)
 }
 
 /// `../shared` beside the repository (CI, main checkout) or two levels up (a worktree).
@@ -121,7 +123,11 @@ fn ingest_mcap_csv_parquet_and_ros2_give_the_analytic_lap_time() {
     write_log(&csv, &log, &header()).unwrap();
     write_log(&pq, &log, &header()).unwrap();
     write_ros2_mcap(&bag.join("bag_0.mcap"), &log, &header(), "/odom", "/cmd").unwrap();
-    std::fs::write(bag.join("metadata.yaml"), "rosbag2_bagfile_information:\n  storage_identifier: mcap\n").unwrap();
+    std::fs::write(
+        bag.join("metadata.yaml"),
+        "rosbag2_bagfile_information:\n  storage_identifier: mcap\n",
+    )
+    .unwrap();
     for input in [&mcap, &csv, &pq, &bag] {
         let out = dir.path().join("laps.parquet");
         let r = run(&["ingest", s(input), "--out", s(&out), "--json"]);
@@ -164,12 +170,20 @@ fn lap_table_columns_are_exactly_the_documented_ones() {
     let out = dir.path().join("laps.parquet");
     json_of(&run(&["ingest", s(&mcap), "--out", s(&out), "--json"]));
     let df = pitwall::report::sql::read_table(&out).unwrap();
-    let names: Vec<String> = df.get_column_names().iter().map(|c| c.to_string()).collect();
+    let names: Vec<String> = df
+        .get_column_names()
+        .iter()
+        .map(|c| c.to_string())
+        .collect();
     let expected = "t x y psi vx vy yaw_rate steer accel_cmd pedal ax ay lap lap_complete lap_time_s s s_total \
                     e_y e_psi kappa grade_rad bank_rad vx_dot vy_dot yaw_rate_dot e_psi_dot e_y_dot s_dot source_file";
     assert_eq!(names.join(" "), expected);
     let sdf = pitwall::report::sql::read_table(&table::summary_path(&out)).unwrap();
-    let names: Vec<String> = sdf.get_column_names().iter().map(|c| c.to_string()).collect();
+    let names: Vec<String> = sdf
+        .get_column_names()
+        .iter()
+        .map(|c| c.to_string())
+        .collect();
     assert_eq!(
         names.join(" "),
         "lap lap_complete t_start_s lap_time_s distance_m max_speed_m_s max_abs_ay_m_s2 samples source_file progress_m"
@@ -181,13 +195,24 @@ fn queries_run_over_the_lap_table() {
     let track = Track::builtin_default();
     let dir = tmp();
     let mcap = dir.path().join("run.mcap");
-    write_log(&mcap, &track_log(&track, 40.0, track.length_m() - 100.0, 2.5), &header()).unwrap();
+    write_log(
+        &mcap,
+        &track_log(&track, 40.0, track.length_m() - 100.0, 2.5),
+        &header(),
+    )
+    .unwrap();
     let out = dir.path().join("laps.parquet");
     let ing = json_of(&run(&["ingest", s(&mcap), "--out", s(&out), "--json"]));
     let queries = Path::new(env!("CARGO_MANIFEST_DIR")).join("queries");
     let laps_arg = format!("laps={}", s(&out));
 
-    let j = json_of(&run(&["query", s(&queries.join("lap_summary.sql")), "--table", &laps_arg, "--json"]));
+    let j = json_of(&run(&[
+        "query",
+        s(&queries.join("lap_summary.sql")),
+        "--table",
+        &laps_arg,
+        "--json",
+    ]));
     let rows = j["data"].as_array().unwrap();
     let complete: Vec<_> = rows.iter().filter(|r| r["lap_complete"] == true).collect();
     assert_eq!(complete.len(), 2, "{j}");
@@ -197,7 +222,10 @@ fn queries_run_over_the_lap_table() {
         let q = r["lap_time_s"].as_f64().unwrap();
         assert!((q - t.as_f64().unwrap()).abs() <= 0.05 + 1e-9, "{q} vs {t}");
         // Constant 40 m/s: mean and max speed are 40 (1e-9: round-off of the mean).
-        assert!((r["mean_speed_m_s"].as_f64().unwrap() - 40.0).abs() < 1e-9, "{r}");
+        assert!(
+            (r["mean_speed_m_s"].as_f64().unwrap() - 40.0).abs() < 1e-9,
+            "{r}"
+        );
     }
 
     let csv = dir.path().join("hist.csv");
@@ -214,19 +242,33 @@ fn queries_run_over_the_lap_table() {
     let rows = j["data"].as_array().unwrap();
     let total: i64 = rows.iter().map(|r| r["samples"].as_i64().unwrap()).sum();
     assert_eq!(total as u64, ing["samples"].as_u64().unwrap());
-    assert!(rows.iter().all(|r| r["speed_bin_m_s"].as_f64().unwrap() == 40.0), "{j}");
+    assert!(
+        rows.iter()
+            .all(|r| r["speed_bin_m_s"].as_f64().unwrap() == 40.0),
+        "{j}"
+    );
     let text = std::fs::read_to_string(&csv).unwrap();
     assert!(text.starts_with("# schema: pitwall.query\n"), "{text}");
 
     let sum_arg = format!("summary={}", s(&table::summary_path(&out)));
-    let j = json_of(&run(&["query", s(&queries.join("lap_times.sql")), "--table", &sum_arg, "--json"]));
+    let j = json_of(&run(&[
+        "query",
+        s(&queries.join("lap_times.sql")),
+        "--table",
+        &sum_arg,
+        "--json",
+    ]));
     assert_eq!(j["rows"], 2, "{j}");
     // A bad query names the SQL file and the tables it could use.
     let bad = dir.path().join("bad.sql");
     std::fs::write(&bad, "SELECT nope FROM laps").unwrap();
     let r = run(&["query", s(&bad), "--table", &laps_arg]);
     assert_eq!(r.code, 2);
-    assert!(r.stderr.contains("bad.sql") && r.stderr.contains("laps (t, x, y"), "{}", r.stderr);
+    assert!(
+        r.stderr.contains("bad.sql") && r.stderr.contains("laps (t, x, y"),
+        "{}",
+        r.stderr
+    );
 }
 
 #[test]
@@ -251,9 +293,22 @@ fn iac_real_log_ingests_with_its_column_map() {
     assert_eq!(j["laps"], 1, "{j}");
     let lap = j["lap_times_s"][0].as_f64().unwrap();
     assert!((140.0..180.0).contains(&lap), "{lap}");
-    let w = j["warnings"].as_array().unwrap().iter().map(|w| w.as_str().unwrap()).collect::<Vec<_>>().join("\n");
+    let w = j["warnings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|w| w.as_str().unwrap())
+        .collect::<Vec<_>>()
+        .join("\n");
     // The quirks are handled and reported.
-    for needle in ["Unix time", "heading spikes", "heading steps", "derived as d(vx)/dt", "yaw_rate lags", "ax lags"] {
+    for needle in [
+        "Unix time",
+        "heading spikes",
+        "heading steps",
+        "derived as d(vx)/dt",
+        "yaw_rate lags",
+        "ax lags",
+    ] {
         assert!(w.contains(needle), "missing `{needle}` in:\n{w}");
     }
     let (_, tab) = LapTable::read_parquet(&out).unwrap();
@@ -264,7 +319,11 @@ fn iac_real_log_ingests_with_its_column_map() {
     // 32.4 m/s from the README; resampling 25 -> 20 Hz can only lower a peak.
     assert!((31.5..=32.4).contains(&vmax), "{vmax}");
     assert!(tab.extra.iter().any(|e| e.name == "wheel_fl_m_s"));
-    assert!(tab.pedal.iter().all(|p| p.is_some_and(|p| (-1.0..=1.0).contains(&p))));
+    assert!(
+        tab.pedal
+            .iter()
+            .all(|p| p.is_some_and(|p| (-1.0..=1.0).contains(&p)))
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -304,7 +363,12 @@ fn python_mcap_json_file_reads_to_the_exact_values() {
     for (c, x) in out.log.control.iter().zip(ec) {
         assert_eq!(
             (c.t, c.steer, c.accel_cmd, c.pedal),
-            (f(x, "t").unwrap(), f(x, "steer").unwrap(), f(x, "accel_cmd").unwrap(), f(x, "pedal"))
+            (
+                f(x, "t").unwrap(),
+                f(x, "steer").unwrap(),
+                f(x, "accel_cmd").unwrap(),
+                f(x, "pedal")
+            )
         );
     }
 }
@@ -315,22 +379,47 @@ fn rosbags_bag_directory_reads_to_the_source_values() {
     let e = expected("rosbags_bag.expected.json");
     let es = e["state"].as_array().unwrap();
     let ec = e["control"].as_array().unwrap();
-    assert_eq!((out.log.state.len(), out.log.control.len()), (es.len(), ec.len()));
-    let stamp = |x: &serde_json::Value| x["sec"].as_f64().unwrap() + x["nanosec"].as_f64().unwrap() * 1e-9;
+    assert_eq!(
+        (out.log.state.len(), out.log.control.len()),
+        (es.len(), ec.len())
+    );
+    let stamp =
+        |x: &serde_json::Value| x["sec"].as_f64().unwrap() + x["nanosec"].as_f64().unwrap() * 1e-9;
     let f = |v: &serde_json::Value, k: &str| v[k].as_f64().unwrap();
     for (s, x) in out.log.state.iter().zip(es) {
         assert_eq!(s.t, stamp(x)); // same formula, same operations
-        assert_eq!((s.x, s.y, s.vx, s.vy, s.yaw_rate), (f(x, "x"), f(x, "y"), f(x, "vx"), f(x, "vy"), f(x, "yaw_rate")));
+        assert_eq!(
+            (s.x, s.y, s.vx, s.vy, s.yaw_rate),
+            (
+                f(x, "x"),
+                f(x, "y"),
+                f(x, "vx"),
+                f(x, "vy"),
+                f(x, "yaw_rate")
+            )
+        );
         // 4e-16 rad: Python's math.atan2 and Rust's f64::atan2 may differ in the last ulp
         // (|psi| <= pi, ulp 4.4e-16).
-        assert!((s.psi - f(x, "psi")).abs() <= 4.5e-16, "{} vs {}", s.psi, f(x, "psi"));
+        assert!(
+            (s.psi - f(x, "psi")).abs() <= 4.5e-16,
+            "{} vs {}",
+            s.psi,
+            f(x, "psi")
+        );
     }
     for (c, x) in out.log.control.iter().zip(ec) {
         // float32 on the wire: exact after widening.
-        assert_eq!((c.t, c.steer, c.accel_cmd), (stamp(x), f(x, "steer"), f(x, "accel_cmd")));
+        assert_eq!(
+            (c.t, c.steer, c.accel_cmd),
+            (stamp(x), f(x, "steer"), f(x, "accel_cmd"))
+        );
     }
     // The .mcap alone reads the same.
-    let alone = log::read_log(&data("rosbags_bag/rosbags_bag.mcap"), &ReadOptions::default()).unwrap();
+    let alone = log::read_log(
+        &data("rosbags_bag/rosbags_bag.mcap"),
+        &ReadOptions::default(),
+    )
+    .unwrap();
     assert_eq!(alone.log.state, out.log.state);
 }
 
@@ -348,13 +437,21 @@ fn fails(input: &Path, extra: &[&str], needles: &[&str]) -> String {
     let r = run(&args);
     assert_eq!(r.code, 2, "stderr: {}", r.stderr);
     let file = input.file_name().unwrap().to_str().unwrap();
-    assert!(r.stderr.contains(file), "error does not name {file}: {}", r.stderr);
+    assert!(
+        r.stderr.contains(file),
+        "error does not name {file}: {}",
+        r.stderr
+    );
     for n in needles {
         assert!(r.stderr.contains(n), "missing `{n}` in: {}", r.stderr);
     }
     assert!(!r.stderr.contains("panicked"), "{}", r.stderr);
     assert_eq!(std::fs::read(&out).unwrap(), b"old");
-    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1, "a temporary was left behind");
+    assert_eq!(
+        std::fs::read_dir(dir.path()).unwrap().count(),
+        1,
+        "a temporary was left behind"
+    );
     r.stderr
 }
 
@@ -369,14 +466,22 @@ fn truncated_mcap_keeps_what_is_readable() {
     let track = Track::builtin_default();
     let dir = tmp();
     let full = dir.path().join("full.mcap");
-    write_log(&full, &track_log(&track, 60.0, track.length_m() - 100.0, 3.0), &header()).unwrap();
+    write_log(
+        &full,
+        &track_log(&track, 60.0, track.length_m() - 100.0, 3.0),
+        &header(),
+    )
+    .unwrap();
     let bytes = std::fs::read(&full).unwrap();
     let cut = dir.path().join("cut.mcap");
     std::fs::write(&cut, &bytes[..bytes.len() * 4 / 5]).unwrap();
     let out = dir.path().join("laps.parquet");
     let j = json_of(&run(&["ingest", s(&cut), "--out", s(&out), "--json"]));
     let w = j["warnings"].to_string();
-    assert!(w.contains("cut.mcap: file truncated") && w.contains("ends at byte"), "{w}");
+    assert!(
+        w.contains("cut.mcap: file truncated") && w.contains("ends at byte"),
+        "{w}"
+    );
     assert!(j["laps"].as_u64().unwrap() >= 1);
     // Cut in the first record: nothing readable.
     std::fs::write(&cut, &bytes[..40]).unwrap();
@@ -388,15 +493,32 @@ fn bad_chunk_crc_is_refused_with_the_way_out() {
     let track = Track::builtin_default();
     let dir = tmp();
     let p = dir.path().join("crc.mcap");
-    write_log(&p, &track_log(&track, 60.0, track.length_m() - 100.0, 3.0), &header()).unwrap();
+    write_log(
+        &p,
+        &track_log(&track, 60.0, track.length_m() - 100.0, 3.0),
+        &header(),
+    )
+    .unwrap();
     let mut bytes = std::fs::read(&p).unwrap();
     let mid = bytes.len() / 2;
     bytes[mid] ^= 0xff;
     std::fs::write(&p, &bytes).unwrap();
     fails(&p, &[], &["CRC", "--skip-bad-chunks"]);
     let out = dir.path().join("laps.parquet");
-    let j = json_of(&run(&["ingest", s(&p), "--out", s(&out), "--skip-bad-chunks", "--json"]));
-    assert!(j["warnings"].to_string().contains("skipped the corrupt chunk"), "{j}");
+    let j = json_of(&run(&[
+        "ingest",
+        s(&p),
+        "--out",
+        s(&out),
+        "--skip-bad-chunks",
+        "--json",
+    ]));
+    assert!(
+        j["warnings"]
+            .to_string()
+            .contains("skipped the corrupt chunk"),
+        "{j}"
+    );
 }
 
 #[test]
@@ -406,9 +528,15 @@ fn missing_channel_and_missing_column() {
     let log = track_log(&track, 60.0, track.length_m() - 100.0, 1.5);
     let p = dir.path().join("run.mcap");
     write_log(&p, &log, &header()).unwrap();
-    fails(&p, &["--cmd-topic", "/nope"], &["no channel `/nope`", "/vehicle/control [", "--cmd-topic"]);
+    fails(
+        &p,
+        &["--cmd-topic", "/nope"],
+        &["no channel `/nope`", "/vehicle/control [", "--cmd-topic"],
+    );
     let csv = write_csv(dir.path(), "nosteer.csv", &log);
-    let text = std::fs::read_to_string(&csv).unwrap().replace(",steer,", ",steering,");
+    let text = std::fs::read_to_string(&csv)
+        .unwrap()
+        .replace(",steer,", ",steering,");
     std::fs::write(&csv, text).unwrap();
     fails(&csv, &[], &["no column `steer`", "column map"]);
 }
@@ -426,7 +554,10 @@ fn non_monotonic_and_duplicate_time_stamps() {
     let csv = write_csv(dir.path(), "back.csv", &log);
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines: Vec<&str> = text.lines().collect();
-    let first_data = lines.iter().position(|l| l.starts_with("0.0,") || l.starts_with("0,")).unwrap();
+    let first_data = lines
+        .iter()
+        .position(|l| l.starts_with("0.0,") || l.starts_with("0,"))
+        .unwrap();
     lines.swap(first_data + 50, first_data + 51);
     std::fs::write(&csv, lines.join("\n")).unwrap();
     fails(&csv, &[], &["go backwards", "sort the log"]);
@@ -442,7 +573,11 @@ fn non_monotonic_and_duplicate_time_stamps() {
 fn nan_and_inf_values() {
     let track = Track::builtin_default();
     let dir = tmp();
-    let csv = write_csv(dir.path(), "nan.csv", &track_log(&track, 60.0, track.length_m() - 100.0, 1.5));
+    let csv = write_csv(
+        dir.path(),
+        "nan.csv",
+        &track_log(&track, 60.0, track.length_m() - 100.0, 1.5),
+    );
     let text = std::fs::read_to_string(&csv).unwrap();
     let mut lines: Vec<String> = text.lines().map(String::from).collect();
     let k = lines.len() / 2;
@@ -455,8 +590,15 @@ fn nan_and_inf_values() {
     std::fs::write(&csv, lines.join("\n")).unwrap();
     fails(&csv, &[], &["`vx` has 2 NaN/inf values", "drop or fill"]);
     // In JSON MCAP a NaN is not even JSON.
-    let bytes = mcap_json::decode_json_state(br#"{"t":0,"x":NaN,"y":0,"psi":0,"vx":0,"vy":0,"yaw_rate":0}"#, 0.0);
-    assert!(bytes.unwrap_err().contains("NaN and Infinity are not JSON numbers"));
+    let bytes = mcap_json::decode_json_state(
+        br#"{"t":0,"x":NaN,"y":0,"psi":0,"vx":0,"vy":0,"yaw_rate":0}"#,
+        0.0,
+    );
+    assert!(
+        bytes
+            .unwrap_err()
+            .contains("NaN and Infinity are not JSON numbers")
+    );
 }
 
 #[test]
@@ -468,12 +610,28 @@ fn steer_in_degrees_is_refused_with_a_hint_to_the_column_map() {
         c.steer = (c.steer.abs() * 5.0 + 0.05).to_degrees() * 40.0 / 57.0 + 1.5; // > 1.2 always
     }
     let csv = write_csv(dir.path(), "deg.csv", &log);
-    fails(&csv, &[], &["looks like degrees", "unit = \"deg\"", "--columns"]);
+    fails(
+        &csv,
+        &[],
+        &["looks like degrees", "unit = \"deg\"", "--columns"],
+    );
     // With the map it reads: the same file, steer declared in degrees.
     let map = dir.path().join("deg.toml");
-    std::fs::write(&map, "[signals]\nsteer = { column = \"steer\", unit = \"deg\" }\n").unwrap();
+    std::fs::write(
+        &map,
+        "[signals]\nsteer = { column = \"steer\", unit = \"deg\" }\n",
+    )
+    .unwrap();
     let out = dir.path().join("laps.parquet");
-    json_of(&run(&["ingest", s(&csv), "--columns", s(&map), "--out", s(&out), "--json"]));
+    json_of(&run(&[
+        "ingest",
+        s(&csv),
+        "--columns",
+        s(&map),
+        "--out",
+        s(&out),
+        "--json",
+    ]));
 }
 
 #[test]
@@ -484,7 +642,14 @@ fn a_log_that_never_goes_round() {
     write_log(&p, &track_log(&track, 60.0, 100.0, 0.5), &header()).unwrap();
     fails(&p, &[], &["no complete lap", "--allow-partial", "--track"]);
     let out = dir.path().join("laps.parquet");
-    let j = json_of(&run(&["ingest", s(&p), "--out", s(&out), "--allow-partial", "--json"]));
+    let j = json_of(&run(&[
+        "ingest",
+        s(&p),
+        "--out",
+        s(&out),
+        "--allow-partial",
+        "--json",
+    ]));
     assert_eq!(j["laps"], 0);
     assert_eq!(j["partial_laps"], 1);
 }
@@ -503,8 +668,16 @@ fn empty_file_and_directory_without_a_bag() {
     let bagless = dir.path().join("nobag");
     std::fs::create_dir(&bagless).unwrap();
     std::fs::write(bagless.join("notes.txt"), "x").unwrap();
-    fails(&bagless, &[], &["holds no .mcap file", "ros2 bag record -s mcap"]);
-    std::fs::write(bagless.join("metadata.yaml"), "storage_identifier: sqlite3\n").unwrap();
+    fails(
+        &bagless,
+        &[],
+        &["holds no .mcap file", "ros2 bag record -s mcap"],
+    );
+    std::fs::write(
+        bagless.join("metadata.yaml"),
+        "storage_identifier: sqlite3\n",
+    )
+    .unwrap();
     fails(&bagless, &[], &["sqlite3", "ros2 bag convert"]);
     let txt = dir.path().join("run.txt");
     std::fs::write(&txt, "x").unwrap();
@@ -516,9 +689,18 @@ fn wrong_track_is_named() {
     let track = Track::builtin_default();
     let dir = tmp();
     let p = dir.path().join("elsewhere.mcap");
-    write_log(&p, &track_log(&track, 60.0, track.length_m() - 100.0, 1.5), &header()).unwrap();
+    write_log(
+        &p,
+        &track_log(&track, 60.0, track.length_m() - 100.0, 1.5),
+        &header(),
+    )
+    .unwrap();
     let spa = shared().join("tracks/Spa.csv");
-    fails(&p, &["--track", s(&spa)], &["not driven on this track", "--track"]);
+    fails(
+        &p,
+        &["--track", s(&spa)],
+        &["not driven on this track", "--track"],
+    );
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -142,7 +142,11 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
                 "{}  lap {:>2}  {}  {:8.3} s  {:7.1} m  max {:5.1} m/s  max |ay| {:4.1} m/s^2",
                 l.source_file,
                 l.lap,
-                if l.lap_complete { "complete" } else { "partial " },
+                if l.lap_complete {
+                    "complete"
+                } else {
+                    "partial "
+                },
                 l.lap_time_s,
                 l.distance_m,
                 l.max_speed_m_s,

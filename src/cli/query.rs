@@ -32,7 +32,8 @@ fn parse_table(s: &str) -> Result<(String, PathBuf), String> {
 
 /// Runs `pitwall query`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
-    let text = std::fs::read_to_string(&args.sql).with_context(|| format!("reading {}", args.sql.display()))?;
+    let text = std::fs::read_to_string(&args.sql)
+        .with_context(|| format!("reading {}", args.sql.display()))?;
     let mut df = sql::run_query(&args.sql, &text, &args.tables)?;
     if let Some(out) = &args.out {
         let mut inputs = vec![args.sql.clone()];
@@ -53,7 +54,11 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     } else if args.out.is_none() {
         println!("{df}");
     } else {
-        eprintln!("wrote {} ({} rows)", args.out.as_ref().expect("checked").display(), df.height());
+        eprintln!(
+            "wrote {} ({} rows)",
+            args.out.as_ref().expect("checked").display(),
+            df.height()
+        );
     }
     Ok(super::Outcome::Ok)
 }

@@ -37,7 +37,9 @@ pub enum LogError {
         extra: String,
     },
     /// The file extension is not one pitwall reads.
-    #[error("{path}: unknown log format `{ext}`: pass a .mcap, .csv or .parquet file or a rosbag2 directory")]
+    #[error(
+        "{path}: unknown log format `{ext}`: pass a .mcap, .csv or .parquet file or a rosbag2 directory"
+    )]
     UnknownFormat {
         /// The file.
         path: PathBuf,
@@ -45,7 +47,9 @@ pub enum LogError {
         ext: String,
     },
     /// The MCAP container is malformed before any message could be read.
-    #[error("{path}: not a readable MCAP file ({message}) at byte {offset}: check that the file is MCAP and was copied completely")]
+    #[error(
+        "{path}: not a readable MCAP file ({message}) at byte {offset}: check that the file is MCAP and was copied completely"
+    )]
     Mcap {
         /// The file.
         path: PathBuf,
@@ -56,7 +60,7 @@ pub enum LogError {
     },
     /// A chunk's CRC does not match its content.
     #[error(
-        "{path}: the chunk at byte {offset} fails its CRC check ({message}; its messages span \
+        "{path}: the chunk at byte {offset} fails its CRC or decompression check ({message}; its messages span \
          t = {start_s:.3}..{end_s:.3} s of log time): the file is corrupt; copy it again from the \
          recorder, or pass --skip-bad-chunks to drop that chunk's messages and keep the rest"
     )]

@@ -96,7 +96,11 @@ pub fn read_mcap(path: &Path, options: &McapOptions) -> Result<ReadOutcome, LogE
 }
 
 /// Reads MCAP bytes already in memory (tests, fuzzing). Same behaviour as [`read_mcap`].
-pub fn read_mcap_bytes(path: &Path, bytes: &[u8], options: &McapOptions) -> Result<ReadOutcome, LogError> {
+pub fn read_mcap_bytes(
+    path: &Path,
+    bytes: &[u8],
+    options: &McapOptions,
+) -> Result<ReadOutcome, LogError> {
     if bytes.is_empty() {
         return Err(LogError::Empty {
             path: path.to_path_buf(),
@@ -183,7 +187,10 @@ impl<'o> McapDecoder<'o> {
                 };
             }
             if len > MAX_RECORD_BYTES {
-                return Err(self.mcap_err(offset, format!("record of {len} bytes (limit {MAX_RECORD_BYTES})")));
+                return Err(self.mcap_err(
+                    offset,
+                    format!("record of {len} bytes (limit {MAX_RECORD_BYTES})"),
+                ));
             }
             body.resize(len as usize, 0);
             let n = read_full(&mut src, &mut body).map_err(|e| LogError::io(&self.path, e))?;
@@ -228,14 +235,16 @@ impl<'o> McapDecoder<'o> {
     fn handle_record(&mut self, offset: u64, opcode: u8, body: &[u8]) -> Result<(), LogError> {
         match opcode {
             op::MESSAGE => {
-                let (channel_id, log_time, data) =
-                    split_message(body).ok_or_else(|| self.mcap_err(offset, "message record shorter than its header"))?;
+                let (channel_id, log_time, data) = split_message(body).ok_or_else(|| {
+                    self.mcap_err(offset, "message record shorter than its header")
+                })?;
                 self.handle_message(channel_id, log_time, data)
             }
             op::CHUNK => self.handle_chunk(offset, body),
             op::SCHEMA | op::CHANNEL | op::METADATA => {
-                let record = mcap::parse_record(opcode, body)
-                    .map_err(|e| self.mcap_err(offset, format!("bad {} record: {e}", record_name(opcode))))?;
+                let record = mcap::parse_record(opcode, body).map_err(|e| {
+                    self.mcap_err(offset, format!("bad {} record: {e}", record_name(opcode)))
+                })?;
                 self.handle_meta(offset, record)
             }
             // Indexes, statistics, attachments, summary: not needed for a linear read.
@@ -246,8 +255,10 @@ impl<'o> McapDecoder<'o> {
     fn handle_meta(&mut self, offset: u64, record: Record<'_>) -> Result<(), LogError> {
         match record {
             Record::Schema { header, data } => {
-                self.schemas
-                    .insert(header.id, (header.name, String::from_utf8_lossy(&data).into_owned()));
+                self.schemas.insert(
+                    header.id,
+                    (header.name, String::from_utf8_lossy(&data).into_owned()),
+                );
             }
             Record::Channel(ch) => {
                 if self.channels.contains_key(&ch.id) {
@@ -261,7 +272,10 @@ impl<'o> McapDecoder<'o> {
                         None => {
                             return Err(self.mcap_err(
                                 offset,
-                                format!("channel `{}` refers to unknown schema {}", ch.topic, ch.schema_id),
+                                format!(
+                                    "channel `{}` refers to unknown schema {}",
+                                    ch.topic, ch.schema_id
+                                ),
                             ));
                         }
                     }
@@ -292,7 +306,11 @@ impl<'o> McapDecoder<'o> {
         match encoding {
             "json" => {
                 let state = self.options.state_topic.as_deref().unwrap_or(STATE_TOPIC);
-                let control = self.options.control_topic.as_deref().unwrap_or(CONTROL_TOPIC);
+                let control = self
+                    .options
+                    .control_topic
+                    .as_deref()
+                    .unwrap_or(CONTROL_TOPIC);
                 if topic == state {
                     Role::JsonState
                 } else if topic == control {
@@ -310,13 +328,20 @@ impl<'o> McapDecoder<'o> {
         }
     }
 
-    fn handle_message(&mut self, channel_id: u16, log_time: u64, data: &[u8]) -> Result<(), LogError> {
+    fn handle_message(
+        &mut self,
+        channel_id: u16,
+        log_time: u64,
+        data: &[u8],
+    ) -> Result<(), LogError> {
         let path = &self.path;
         let Some(ch) = self.channels.get_mut(&channel_id) else {
             return Err(LogError::Mcap {
                 path: path.clone(),
                 offset: 0,
-                message: format!("message on unknown channel {channel_id} (its channel record is missing)"),
+                message: format!(
+                    "message on unknown channel {channel_id} (its channel record is missing)"
+                ),
             });
         };
         let index = ch.count;
@@ -352,14 +377,22 @@ impl<'o> McapDecoder<'o> {
     }
 
     fn handle_chunk(&mut self, offset: u64, body: &[u8]) -> Result<(), LogError> {
-        let Record::Chunk { header, .. } =
-            mcap::parse_record(op::CHUNK, body).map_err(|e| self.mcap_err(offset, format!("bad chunk record: {e}")))?
+        let Record::Chunk { header, .. } = mcap::parse_record(op::CHUNK, body)
+            .map_err(|e| self.mcap_err(offset, format!("bad chunk record: {e}")))?
         else {
             unreachable!("parse_record(CHUNK) returns a chunk");
         };
-        let (start_s, end_s) = (header.message_start_time as f64 * 1e-9, header.message_end_time as f64 * 1e-9);
+        let (start_s, end_s) = (
+            header.message_start_time as f64 * 1e-9,
+            header.message_end_time as f64 * 1e-9,
+        );
         if header.uncompressed_size > MAX_RECORD_BYTES {
-            return self.bad_chunk(offset, format!("declared size {} bytes", header.uncompressed_size), start_s, end_s);
+            return self.bad_chunk(
+                offset,
+                format!("declared size {} bytes", header.uncompressed_size),
+                start_s,
+                end_s,
+            );
         }
         // Samples are committed only if the whole chunk decodes and checks out.
         let mark: Vec<(u16, usize, usize, usize)> = self
@@ -387,7 +420,11 @@ impl<'o> McapDecoder<'o> {
         while let Some(ev) = lr.next_event() {
             match ev {
                 Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let src = if sources[0].is_empty() { &mut sources[1] } else { &mut sources[0] };
+                    let src = if sources[0].is_empty() {
+                        &mut sources[1]
+                    } else {
+                        &mut sources[0]
+                    };
                     let k = need.min(src.len());
                     lr.insert(k).copy_from_slice(&src[..k]);
                     lr.notify_read(k);
@@ -397,12 +434,18 @@ impl<'o> McapDecoder<'o> {
                     let r = match opcode {
                         op::MESSAGE => match split_message(data) {
                             Some((ch, t, d)) => self.handle_message(ch, t, d),
-                            None => Err(self.mcap_err(offset, "message record shorter than its header")),
+                            None => {
+                                Err(self.mcap_err(offset, "message record shorter than its header"))
+                            }
                         },
-                        op::SCHEMA | op::CHANNEL | op::METADATA => match mcap::parse_record(opcode, data) {
-                            Ok(rec) => self.handle_meta(offset, rec),
-                            Err(e) => Err(self.mcap_err(offset, format!("bad record in chunk: {e}"))),
-                        },
+                        op::SCHEMA | op::CHANNEL | op::METADATA => {
+                            match mcap::parse_record(opcode, data) {
+                                Ok(rec) => self.handle_meta(offset, rec),
+                                Err(e) => {
+                                    Err(self.mcap_err(offset, format!("bad record in chunk: {e}")))
+                                }
+                            }
+                        }
                         _ => Ok(()),
                     };
                     if let Err(e) = r {
@@ -438,7 +481,13 @@ impl<'o> McapDecoder<'o> {
         }
     }
 
-    fn bad_chunk(&mut self, offset: u64, message: String, start_s: f64, end_s: f64) -> Result<(), LogError> {
+    fn bad_chunk(
+        &mut self,
+        offset: u64,
+        message: String,
+        start_s: f64,
+        end_s: f64,
+    ) -> Result<(), LogError> {
         if self.options.skip_bad_chunks {
             self.warnings.push(format!(
                 "{}: skipped the corrupt chunk at byte {offset} ({message}): its messages \
@@ -568,7 +617,10 @@ fn pick_channel(
             return Some(id);
         }
     }
-    let candidates: Vec<(&u16, &ChannelInfo)> = channels.iter().filter(|(_, c)| roles.contains(&c.role)).collect();
+    let candidates: Vec<(&u16, &ChannelInfo)> = channels
+        .iter()
+        .filter(|(_, c)| roles.contains(&c.role))
+        .collect();
     if candidates.len() == 1 {
         let (id, c) = candidates[0];
         warnings.push(format!(
@@ -663,7 +715,9 @@ pub fn decode_json_control(data: &[u8], log_time_s: f64) -> Result<ControlSample
 }
 
 fn missing(field: &str, _v: &Option<f64>) -> String {
-    format!("no number in field `{field}` (absent or null; a NaN/inf sample?): every message needs it (LOG_FORMAT.md)")
+    format!(
+        "no number in field `{field}` (absent or null; a NaN/inf sample?): every message needs it (LOG_FORMAT.md)"
+    )
 }
 
 /// Fills `out[i]` with the number in field `names[i]` (None when absent or null).
@@ -677,20 +731,25 @@ fn decode_fields(data: &[u8], names: &[&str], out: &mut [Option<f64>]) -> Result
         return Ok(());
     }
     out.iter_mut().for_each(|o| *o = None);
-    let map: serde_json::Map<String, serde_json::Value> = serde_json::from_slice(data).map_err(|e| {
-        let nan = if data.windows(3).any(|w| w == b"NaN") || data.windows(8).any(|w| w == b"Infinity") {
-            " (NaN and Infinity are not JSON numbers: drop those samples)"
-        } else {
-            ""
-        };
-        format!("not a JSON object: {e}{nan}")
-    })?;
+    let map: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_slice(data).map_err(|e| {
+            let nan = if data.windows(3).any(|w| w == b"NaN")
+                || data.windows(8).any(|w| w == b"Infinity")
+            {
+                " (NaN and Infinity are not JSON numbers: drop those samples)"
+            } else {
+                ""
+            };
+            format!("not a JSON object: {e}{nan}")
+        })?;
     for (i, name) in names.iter().enumerate() {
         match map.get(*name) {
             None | Some(serde_json::Value::Null) => {}
             Some(serde_json::Value::Number(n)) => out[i] = n.as_f64(),
             Some(other) => {
-                return Err(format!("field `{name}` is {other}, expected a number in SI units"));
+                return Err(format!(
+                    "field `{name}` is {other}, expected a number in SI units"
+                ));
             }
         }
     }
@@ -707,7 +766,11 @@ fn scan_flat_object(b: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Result<(
     }
     i = skip_ws(b, i + 1);
     if b.get(i) == Some(&b'}') {
-        return if skip_ws(b, i + 1) == b.len() { Ok(()) } else { Err(()) };
+        return if skip_ws(b, i + 1) == b.len() {
+            Ok(())
+        } else {
+            Err(())
+        };
     }
     loop {
         if b.get(i) != Some(&b'"') {
@@ -751,7 +814,11 @@ fn scan_flat_object(b: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Result<(
         match b.get(i) {
             Some(b',') => i = skip_ws(b, i + 1),
             Some(b'}') => {
-                return if skip_ws(b, i + 1) == b.len() { Ok(()) } else { Err(()) };
+                return if skip_ws(b, i + 1) == b.len() {
+                    Ok(())
+                } else {
+                    Err(())
+                };
             }
             _ => return Err(()),
         }
@@ -842,9 +909,19 @@ mod tests {
         assert!(e.contains("NaN"), "{e}");
         let e = decode_json_control(br#"{"t":0,"steer":"0.1","accel_cmd":1}"#, 0.0).unwrap_err();
         assert!(e.contains("steer"), "{e}");
-        for bad in [&b"{\"t\":01}"[..], b"{\"t\":1.}", b"{\"t\":.5}", b"{\"t\":1e}", b"{\"t\":+1}"] {
+        for bad in [
+            &b"{\"t\":01}"[..],
+            b"{\"t\":1.}",
+            b"{\"t\":.5}",
+            b"{\"t\":1e}",
+            b"{\"t\":+1}",
+        ] {
             // Not JSON numbers: the scanner refuses, serde_json rejects, so an error results.
-            assert!(decode_json_control(bad, 0.0).is_err(), "{}", String::from_utf8_lossy(bad));
+            assert!(
+                decode_json_control(bad, 0.0).is_err(),
+                "{}",
+                String::from_utf8_lossy(bad)
+            );
         }
     }
 }

@@ -132,7 +132,10 @@ impl ProcessConfig {
     /// Checks the settings.
     pub fn validate(&self) -> Result<(), LogError> {
         if !(self.rate_hz.is_finite() && self.rate_hz > 0.0 && self.rate_hz <= 10_000.0) {
-            return Err(LogError::Config(format!("--rate {} Hz: pass a rate in (0, 10000]", self.rate_hz)));
+            return Err(LogError::Config(format!(
+                "--rate {} Hz: pass a rate in (0, 10000]",
+                self.rate_hz
+            )));
         }
         if self.sg_window % 2 == 0 || self.sg_window < self.sg_order + 2 || self.sg_window > 1001 {
             return Err(LogError::Config(format!(
@@ -142,7 +145,10 @@ impl ProcessConfig {
             )));
         }
         if self.sg_order == 0 || self.sg_order > 6 {
-            return Err(LogError::Config(format!("--sg-order {}: pass 1..=6", self.sg_order)));
+            return Err(LogError::Config(format!(
+                "--sg-order {}: pass 1..=6",
+                self.sg_order
+            )));
         }
         Ok(())
     }
@@ -163,7 +169,12 @@ pub fn wrap_pi(a: f64) -> f64 {
 
 /// Refuses a steering column that looks like degrees: |steer| > `limit` rad for longer than
 /// `stretch_s` in a row.
-pub fn check_steer_units(path: &Path, control: &[ControlSample], limit: f64, stretch_s: f64) -> Result<(), LogError> {
+pub fn check_steer_units(
+    path: &Path,
+    control: &[ControlSample],
+    limit: f64,
+    stretch_s: f64,
+) -> Result<(), LogError> {
     let mut longest = 0.0f64;
     let mut run_start: Option<f64> = None;
     let mut max_abs = 0.0f64;
@@ -218,7 +229,11 @@ pub fn despike_heading(state: &mut [StateSample], jump_rad: f64) -> HeadingRepai
         let d1 = excess(&state[i - 1], &state[i]);
         let d2 = excess(&state[i], &state[i + 1]);
         let across = excess(&state[i - 1], &state[i + 1]);
-        if d1.abs() > jump_rad && d2.abs() > jump_rad && d1.signum() != d2.signum() && across.abs() <= jump_rad {
+        if d1.abs() > jump_rad
+            && d2.abs() > jump_rad
+            && d1.signum() != d2.signum()
+            && across.abs() <= jump_rad
+        {
             let (a, b) = (state[i - 1].psi, state[i + 1].psi);
             let w = (state[i].t - state[i - 1].t) / (state[i + 1].t - state[i - 1].t);
             state[i].psi = wrap_pi(a + w * wrap_pi(b - a));
@@ -248,7 +263,10 @@ pub fn despike_heading(state: &mut [StateSample], jump_rad: f64) -> HeadingRepai
 /// Holds control onto the state time stamps (zero-order hold). Returns one control sample
 /// per state sample from index `first`, the first state sample at or after the first command
 /// (earlier samples have no command and are left out).
-pub fn align_control(state: &[StateSample], control: &[ControlSample]) -> (Vec<ControlSample>, usize) {
+pub fn align_control(
+    state: &[StateSample],
+    control: &[ControlSample],
+) -> (Vec<ControlSample>, usize) {
     let Some(c0) = control.first() else {
         return (Vec::new(), state.len());
     };
@@ -259,7 +277,10 @@ pub fn align_control(state: &[StateSample], control: &[ControlSample]) -> (Vec<C
         while j + 1 < control.len() && control[j + 1].t <= s.t {
             j += 1;
         }
-        out.push(ControlSample { t: s.t, ..control[j] });
+        out.push(ControlSample {
+            t: s.t,
+            ..control[j]
+        });
     }
     (out, first)
 }
@@ -312,7 +333,10 @@ pub fn align(raw: &RawLog) -> (Signals, usize) {
         yaw_rate: col(|s| s.yaw_rate),
         steer: ctrl.iter().map(|c| c.steer).collect(),
         accel_cmd: ctrl.iter().map(|c| c.accel_cmd).collect(),
-        pedal: ctrl.iter().map(|c| c.pedal.filter(|v| v.is_finite())).collect(),
+        pedal: ctrl
+            .iter()
+            .map(|c| c.pedal.filter(|v| v.is_finite()))
+            .collect(),
         ax: st.iter().map(|s| s.ax.filter(|v| v.is_finite())).collect(),
         ay: st.iter().map(|s| s.ay.filter(|v| v.is_finite())).collect(),
         extra: raw
@@ -370,10 +394,13 @@ pub fn resample(sig: &Signals, rate_hz: f64) -> (Signals, f64) {
         out.t.push(tk_rel);
         out.x.push(lerp(sig.x[i0], sig.x[i1], w));
         out.y.push(lerp(sig.y[i0], sig.y[i1], w));
-        out.psi.push(wrap_pi(sig.psi[i0] + w * wrap_pi(sig.psi[i1] - sig.psi[i0])));
+        out.psi.push(wrap_pi(
+            sig.psi[i0] + w * wrap_pi(sig.psi[i1] - sig.psi[i0]),
+        ));
         out.vx.push(lerp(sig.vx[i0], sig.vx[i1], w));
         out.vy.push(lerp(sig.vy[i0], sig.vy[i1], w));
-        out.yaw_rate.push(lerp(sig.yaw_rate[i0], sig.yaw_rate[i1], w));
+        out.yaw_rate
+            .push(lerp(sig.yaw_rate[i0], sig.yaw_rate[i1], w));
         // Held commands: the value at or before t_k (w < 1 means i0; w == 1 means t_k hit i1).
         let hold = if w >= 1.0 { i1 } else { i0 };
         if sig.control_held {
@@ -382,7 +409,8 @@ pub fn resample(sig: &Signals, rate_hz: f64) -> (Signals, f64) {
             out.pedal.push(sig.pedal[hold]);
         } else {
             out.steer.push(lerp(sig.steer[i0], sig.steer[i1], w));
-            out.accel_cmd.push(lerp(sig.accel_cmd[i0], sig.accel_cmd[i1], w));
+            out.accel_cmd
+                .push(lerp(sig.accel_cmd[i0], sig.accel_cmd[i1], w));
             out.pedal.push(lerp_opt(sig.pedal[i0], sig.pedal[i1], w));
         }
         out.ax.push(lerp_opt(sig.ax[i0], sig.ax[i1], w));
@@ -502,8 +530,16 @@ pub fn segment_laps(t: &[f64], s_total: &[f64], length_m: f64, start_tolerance_m
     if s0_in_lap <= start_tolerance_m {
         // Extrapolate back to the line, by at most one sample interval.
         let dt = if n > 1 { t[1] - t[0] } else { 0.0 };
-        let sdot = if n > 1 { (s_total[1] - s_total[0]) / dt } else { 0.0 };
-        let back = if sdot > 0.0 { (s0_in_lap / sdot).min(dt) } else { 0.0 };
+        let sdot = if n > 1 {
+            (s_total[1] - s_total[0]) / dt
+        } else {
+            0.0
+        };
+        let back = if sdot > 0.0 {
+            (s0_in_lap / sdot).min(dt)
+        } else {
+            0.0
+        };
         crossings.push(t[0] - back);
     }
     for k in 1..n {
@@ -542,20 +578,33 @@ pub fn segment_laps(t: &[f64], s_total: &[f64], length_m: f64, start_tolerance_m
 /// `order`, for each evaluation position `j = 0..window` inside the window (row `m` is the
 /// centred filter). Multiply by `1/dt`.
 pub fn savgol_weights(window: usize, order: usize) -> Vec<Vec<f64>> {
-    assert!(window % 2 == 1 && window >= order + 2, "bad Savitzky–Golay window {window}/{order}");
+    assert!(
+        window % 2 == 1 && window >= order + 2,
+        "bad Savitzky–Golay window {window}/{order}"
+    );
     let m = (window / 2) as f64;
     let a = nalgebra::DMatrix::from_fn(window, order + 1, |i, k| (i as f64 - m).powi(k as i32));
     // 1e-12: the Vandermonde matrix of distinct integer nodes has full column rank; the
     // threshold only guards against round-off in the SVD.
-    let pinv = a.pseudo_inverse(1e-12).expect("SVD of a full-rank Vandermonde matrix");
+    let pinv = a
+        .pseudo_inverse(1e-12)
+        .expect("SVD of a full-rank Vandermonde matrix");
     (0..window)
         .map(|j| {
             let x = j as f64 - m;
             // d/dx of [1, x, x^2, ...] at x.
             let d: Vec<f64> = (0..=order)
-                .map(|k| if k == 0 { 0.0 } else { k as f64 * x.powi(k as i32 - 1) })
+                .map(|k| {
+                    if k == 0 {
+                        0.0
+                    } else {
+                        k as f64 * x.powi(k as i32 - 1)
+                    }
+                })
                 .collect();
-            (0..window).map(|i| (0..=order).map(|k| d[k] * pinv[(k, i)]).sum()).collect()
+            (0..window)
+                .map(|i| (0..=order).map(|k| d[k] * pinv[(k, i)]).sum())
+                .collect()
         })
         .collect()
 }
@@ -576,7 +625,12 @@ pub fn savgol_derivative(y: &[f64], dt: f64, weights: &[Vec<f64>]) -> Vec<f64> {
             } else {
                 (k - m, m)
             };
-            weights[j].iter().zip(&y[start..start + w]).map(|(h, v)| h * v).sum::<f64>() / dt
+            weights[j]
+                .iter()
+                .zip(&y[start..start + w])
+                .map(|(h, v)| h * v)
+                .sum::<f64>()
+                / dt
         })
         .collect()
 }
@@ -599,7 +653,13 @@ pub struct Derivatives {
 }
 
 /// Savitzky–Golay derivatives of `vx, vy, yaw_rate, e_psi` (unwrapped first), `e_y`, `s_total`.
-pub fn derivatives(sig: &Signals, fr: &FrenetColumns, dt: f64, window: usize, order: usize) -> Derivatives {
+pub fn derivatives(
+    sig: &Signals,
+    fr: &FrenetColumns,
+    dt: f64,
+    window: usize,
+    order: usize,
+) -> Derivatives {
     let w = savgol_weights(window, order);
     let mut e_psi = fr.e_psi.clone();
     unwrap_heading(&mut e_psi);
@@ -647,10 +707,21 @@ pub fn summarise_laps(table: &LapTable, laps: &Laps, source_file: &str) -> Vec<L
             e += 1;
         }
         let complete = table.lap_complete[k];
-        let t_start = if lap == 0 { table.t[0] } else { laps.crossings[lap as usize - 1] };
-        let t_end = if complete { laps.crossings[lap as usize] } else { table.t[e] };
+        let t_start = if lap == 0 {
+            table.t[0]
+        } else {
+            laps.crossings[lap as usize - 1]
+        };
+        let t_end = if complete {
+            laps.crossings[lap as usize]
+        } else {
+            table.t[e]
+        };
         let rows = k..=e;
-        let max_speed = rows.clone().map(|i| table.vx[i].hypot(table.vy[i])).fold(0.0, f64::max);
+        let max_speed = rows
+            .clone()
+            .map(|i| table.vx[i].hypot(table.vy[i]))
+            .fold(0.0, f64::max);
         let max_ay = rows
             .clone()
             .map(|i| (table.vy_dot[i] + table.vx[i] * table.yaw_rate[i]).abs())
@@ -849,11 +920,17 @@ fn lag_warnings(name: &str, sig: &Signals, d: &Derivatives, dt: f64, warnings: &
     if n < 4 * max_lag {
         return;
     }
-    let w = savgol_weights(9.min(n | 1).max(5), 2);
+    let w = savgol_weights(9, 2);
     let psi_dot = savgol_derivative(&sig.psi, dt, &w);
-    let mut pairs: Vec<(&str, &str, Vec<f64>, &[f64])> = vec![("yaw_rate", "d(psi)/dt", sig.yaw_rate.clone(), &psi_dot)];
+    let mut pairs: Vec<(&str, &str, Vec<f64>, &[f64])> =
+        vec![("yaw_rate", "d(psi)/dt", sig.yaw_rate.clone(), &psi_dot)];
     if sig.ax.iter().all(Option::is_some) {
-        pairs.push(("ax", "d(vx)/dt", sig.ax.iter().map(|v| v.unwrap_or(0.0)).collect(), &d.vx_dot));
+        pairs.push((
+            "ax",
+            "d(vx)/dt",
+            sig.ax.iter().map(|v| v.unwrap_or(0.0)).collect(),
+            &d.vx_dot,
+        ));
     }
     for (signal, reference, a, b) in pairs {
         if let Some((lag, r)) = best_lag(&a, b, max_lag) {
@@ -942,7 +1019,14 @@ pub(crate) mod tests {
 
     /// A car driving the circle at `v` m/s on the centre line for `duration` s, state at
     /// `state_hz`, control at `control_hz`, starting at angle `th0`.
-    pub fn circle_log(r: f64, v: f64, duration: f64, state_hz: f64, control_hz: f64, th0: f64) -> RawLog {
+    pub fn circle_log(
+        r: f64,
+        v: f64,
+        duration: f64,
+        state_hz: f64,
+        control_hz: f64,
+        th0: f64,
+    ) -> RawLog {
         let w = v / r;
         let ns = (duration * state_hz).round() as usize + 1;
         let nc = (duration * control_hz).round() as usize + 1;
@@ -1118,12 +1202,19 @@ pub(crate) mod tests {
     fn savgol_is_exact_for_polynomials_up_to_its_degree_including_the_ends() {
         let dt = 0.05;
         let t: Vec<f64> = (0..40).map(|k| k as f64 * dt).collect();
-        let y: Vec<f64> = t.iter().map(|t| 1.0 - 2.0 * t + 0.5 * t * t - 0.3 * t * t * t).collect();
+        let y: Vec<f64> = t
+            .iter()
+            .map(|t| 1.0 - 2.0 * t + 0.5 * t * t - 0.3 * t * t * t)
+            .collect();
         let dy = savgol_derivative(&y, dt, &savgol_weights(9, 3));
         for (k, t) in t.iter().enumerate() {
             let exact = -2.0 + t - 0.9 * t * t;
             // 1e-10: weights from an SVD (1e-15 relative) times values ~1, divided by dt.
-            assert!((dy[k] - exact).abs() < 1e-10, "k = {k}: {} vs {exact}", dy[k]);
+            assert!(
+                (dy[k] - exact).abs() < 1e-10,
+                "k = {k}: {} vs {exact}",
+                dy[k]
+            );
         }
     }
 
@@ -1133,7 +1224,13 @@ pub(crate) mod tests {
         let lap_time = TAU * r / v; // 31.4159 s
         // Start a quarter lap before the line, drive 2.6 laps.
         let log = circle_log(r, v, 2.6 * lap_time, 100.0, 20.0, -0.5 * PI);
-        let out = process_log(Path::new("circle.mcap"), log, &Circle { r }, &ProcessConfig::default()).unwrap();
+        let out = process_log(
+            Path::new("circle.mcap"),
+            log,
+            &Circle { r },
+            &ProcessConfig::default(),
+        )
+        .unwrap();
         let complete: Vec<_> = out.summary.iter().filter(|l| l.lap_complete).collect();
         assert_eq!(complete.len(), 2, "{:?}", out.summary);
         for l in &complete {
@@ -1164,7 +1261,10 @@ pub(crate) mod tests {
         let dpsi = tab.psi[tab.psi.len() - 1] - tab.psi[0];
         let expected = v / r * tab.t[tab.t.len() - 1];
         // 1e-9: round-off of ~1600 unwrapping steps of size 0.01 rad.
-        assert!((dpsi - expected).abs() < 1e-9 && dpsi > 2.5 * TAU, "{dpsi} vs {expected}");
+        assert!(
+            (dpsi - expected).abs() < 1e-9 && dpsi > 2.5 * TAU,
+            "{dpsi} vs {expected}"
+        );
     }
 
     #[test]
@@ -1172,20 +1272,39 @@ pub(crate) mod tests {
         let (r, v) = (50.0, 10.0);
         let lap_time = TAU * r / v;
         let log = circle_log(r, v, 1.5 * lap_time, 100.0, 20.0, 0.0);
-        let out = process_log(Path::new("c.mcap"), log, &Circle { r }, &ProcessConfig::default()).unwrap();
+        let out = process_log(
+            Path::new("c.mcap"),
+            log,
+            &Circle { r },
+            &ProcessConfig::default(),
+        )
+        .unwrap();
         assert_eq!(out.summary[0].lap, 1);
         assert!(out.summary[0].lap_complete);
         // 1e-9: see the lap-time test above.
-        assert!((out.summary[0].lap_time_s - lap_time).abs() < 1e-9, "{:?}", out.summary[0]);
+        assert!(
+            (out.summary[0].lap_time_s - lap_time).abs() < 1e-9,
+            "{:?}",
+            out.summary[0]
+        );
     }
 
     #[test]
     fn no_complete_lap_is_an_error_unless_partial_is_allowed() {
         let (r, v) = (50.0, 10.0);
         let log = circle_log(r, v, 20.0, 100.0, 20.0, 0.3);
-        let e = process_log(Path::new("short.mcap"), log.clone(), &Circle { r }, &ProcessConfig::default()).unwrap_err();
+        let e = process_log(
+            Path::new("short.mcap"),
+            log.clone(),
+            &Circle { r },
+            &ProcessConfig::default(),
+        )
+        .unwrap_err();
         assert!(matches!(e, LogError::NoCompleteLap { .. }), "{e}");
-        assert!(e.to_string().contains("short.mcap") && e.to_string().contains("--allow-partial"), "{e}");
+        assert!(
+            e.to_string().contains("short.mcap") && e.to_string().contains("--allow-partial"),
+            "{e}"
+        );
         let cfg = ProcessConfig {
             allow_partial: true,
             ..Default::default()
@@ -1200,7 +1319,13 @@ pub(crate) mod tests {
         for s in &mut log.state {
             s.x += 500.0;
         }
-        let e = process_log(Path::new("far.mcap"), log, &Circle { r: 50.0 }, &ProcessConfig::default()).unwrap_err();
+        let e = process_log(
+            Path::new("far.mcap"),
+            log,
+            &Circle { r: 50.0 },
+            &ProcessConfig::default(),
+        )
+        .unwrap_err();
         assert!(matches!(e, LogError::OffTrack { .. }), "{e}");
     }
 
@@ -1210,15 +1335,31 @@ pub(crate) mod tests {
         let mut log = circle_log(r, v, 40.0, 50.0, 50.0, 0.0);
         // Make the path a slalom-ish circle with a varying yaw rate, then delay yaw_rate 0.3 s.
         let n = log.state.len();
-        let psi: Vec<f64> = log.state.iter().map(|s| s.psi + 0.2 * (0.8 * s.t).sin()).collect();
-        let rate: Vec<f64> = log.state.iter().map(|s| v / r + 0.16 * (0.8 * s.t).cos()).collect();
+        let psi: Vec<f64> = log
+            .state
+            .iter()
+            .map(|s| s.psi + 0.2 * (0.8 * s.t).sin())
+            .collect();
+        let rate: Vec<f64> = log
+            .state
+            .iter()
+            .map(|s| v / r + 0.16 * (0.8 * s.t).cos())
+            .collect();
         for k in 0..n {
             log.state[k].psi = wrap_pi(psi[k]);
             log.state[k].yaw_rate = rate[k.saturating_sub(15)];
         }
-        let out = process_log(Path::new("lag.mcap"), log, &Circle { r }, &ProcessConfig::default()).unwrap();
+        let out = process_log(
+            Path::new("lag.mcap"),
+            log,
+            &Circle { r },
+            &ProcessConfig::default(),
+        )
+        .unwrap();
         assert!(
-            out.warnings.iter().any(|w| w.contains("yaw_rate lags d(psi)/dt by 0.30 s")),
+            out.warnings
+                .iter()
+                .any(|w| w.contains("yaw_rate lags d(psi)/dt by 0.30 s")),
             "{:?}",
             out.warnings
         );

@@ -99,7 +99,15 @@ pub const CONTROL_SIGNALS: [&str; 3] = ["t", "steer", "accel_cmd"];
 impl StateSample {
     /// The required values in [`STATE_SIGNALS`] order.
     pub fn required(&self) -> [f64; 7] {
-        [self.t, self.x, self.y, self.psi, self.vx, self.vy, self.yaw_rate]
+        [
+            self.t,
+            self.x,
+            self.y,
+            self.psi,
+            self.vx,
+            self.vy,
+            self.yaw_rate,
+        ]
     }
 }
 

@@ -34,7 +34,9 @@ pub const ACKERMANN: &str = "ackermann_msgs/msg/AckermannDriveStamped";
 pub fn normalise_type(name: &str) -> &str {
     match name {
         "nav_msgs/msg/Odometry" | "nav_msgs/Odometry" => ODOMETRY,
-        "ackermann_msgs/msg/AckermannDriveStamped" | "ackermann_msgs/AckermannDriveStamped" => ACKERMANN,
+        "ackermann_msgs/msg/AckermannDriveStamped" | "ackermann_msgs/AckermannDriveStamped" => {
+            ACKERMANN
+        }
         other => other,
     }
 }
@@ -118,12 +120,19 @@ struct AckermannDriveStamped {
 /// payload offset 8 (after `builtin_interfaces/Time`) fit in the message.
 fn check_strings(data: &[u8], strings: usize) -> Result<(), String> {
     if data.len() < 4 {
-        return Err(format!("{} bytes, shorter than the CDR encapsulation header", data.len()));
+        return Err(format!(
+            "{} bytes, shorter than the CDR encapsulation header",
+            data.len()
+        ));
     }
     let little = match data[1] {
         0 | 2 => false,
         1 | 3 => true,
-        k => return Err(format!("unknown CDR encapsulation kind {k} (expected 0 or 1)")),
+        k => {
+            return Err(format!(
+                "unknown CDR encapsulation kind {k} (expected 0 or 1)"
+            ));
+        }
     };
     let payload = &data[4..];
     let mut pos = 8usize;
@@ -133,10 +142,17 @@ fn check_strings(data: &[u8], strings: usize) -> Result<(), String> {
             .get(pos..pos + 4)
             .and_then(|b| b.try_into().ok())
             .ok_or_else(|| "message ends inside its header".to_string())?;
-        let len = if little { u32::from_le_bytes(bytes) } else { u32::from_be_bytes(bytes) } as usize;
+        let len = if little {
+            u32::from_le_bytes(bytes)
+        } else {
+            u32::from_be_bytes(bytes)
+        } as usize;
         pos += 4;
         if len > payload.len().saturating_sub(pos) {
-            return Err(format!("a string of {len} bytes overruns the {}-byte message", data.len()));
+            return Err(format!(
+                "a string of {len} bytes overruns the {}-byte message",
+                data.len()
+            ));
         }
         pos += len;
     }
@@ -155,7 +171,8 @@ pub fn yaw_of(x: f64, y: f64, z: f64, w: f64) -> f64 {
 /// Decodes a CDR `nav_msgs/msg/Odometry` into a state sample.
 pub fn decode_odometry(data: &[u8]) -> Result<StateSample, String> {
     check_strings(data, 2)?;
-    let m: Odometry = cdr::deserialize(data).map_err(|e| format!("not a CDR nav_msgs/msg/Odometry: {e}"))?;
+    let m: Odometry =
+        cdr::deserialize(data).map_err(|e| format!("not a CDR nav_msgs/msg/Odometry: {e}"))?;
     let q = m.pose.pose.orientation;
     Ok(StateSample {
         t: stamp_s(m.header.stamp),
@@ -173,8 +190,8 @@ pub fn decode_odometry(data: &[u8]) -> Result<StateSample, String> {
 /// Decodes a CDR `ackermann_msgs/msg/AckermannDriveStamped` into a control sample.
 pub fn decode_ackermann(data: &[u8]) -> Result<ControlSample, String> {
     check_strings(data, 1)?;
-    let m: AckermannDriveStamped =
-        cdr::deserialize(data).map_err(|e| format!("not a CDR ackermann_msgs/msg/AckermannDriveStamped: {e}"))?;
+    let m: AckermannDriveStamped = cdr::deserialize(data)
+        .map_err(|e| format!("not a CDR ackermann_msgs/msg/AckermannDriveStamped: {e}"))?;
     Ok(ControlSample {
         t: stamp_s(m.header.stamp),
         steer: m.drive.steering_angle as f64,
@@ -208,7 +225,11 @@ pub fn encode_odometry(s: &StateSample) -> Vec<u8> {
         child_frame_id: "base_link".into(),
         pose: PoseWithCovariance {
             pose: Pose {
-                position: Vector3 { x: s.x, y: s.y, z: 0.0 },
+                position: Vector3 {
+                    x: s.x,
+                    y: s.y,
+                    z: 0.0,
+                },
                 orientation: Quaternion {
                     x: 0.0,
                     y: 0.0,
@@ -220,7 +241,11 @@ pub fn encode_odometry(s: &StateSample) -> Vec<u8> {
         },
         twist: TwistWithCovariance {
             twist: Twist {
-                linear: Vector3 { x: s.vx, y: s.vy, z: 0.0 },
+                linear: Vector3 {
+                    x: s.vx,
+                    y: s.vy,
+                    z: 0.0,
+                },
                 angular: Vector3 {
                     x: 0.0,
                     y: 0.0,
@@ -333,7 +358,11 @@ pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, LogError> {
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| LogError::io(dir, e))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.is_file() && p.extension().is_some_and(|e| e.eq_ignore_ascii_case("mcap")))
+        .filter(|p| {
+            p.is_file()
+                && p.extension()
+                    .is_some_and(|e| e.eq_ignore_ascii_case("mcap"))
+        })
         .collect();
     files.sort();
     if files.is_empty() {
@@ -369,7 +398,10 @@ mod tests {
         // ROS 2 little-endian CDR encapsulation (DEPENDENCIES.md).
         assert_eq!(&bytes[..4], &[0, 1, 0, 0]);
         let back = decode_odometry(&bytes).unwrap();
-        assert_eq!((back.t, back.x, back.y, back.vx, back.vy, back.yaw_rate), (12.25, -3.5, 7.125, 31.0, -0.4, 0.3));
+        assert_eq!(
+            (back.t, back.x, back.y, back.vx, back.vy, back.yaw_rate),
+            (12.25, -3.5, 7.125, 31.0, -0.4, 0.3)
+        );
         // 1e-15: yaw of (0, 0, sin(psi/2), cos(psi/2)) through atan2, a few ulps of pi.
         assert!((back.psi - 2.9).abs() < 1e-15, "{}", back.psi);
         // 90 deg about z.

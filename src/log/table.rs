@@ -19,7 +19,17 @@ pub const SUMMARY_SCHEMA: &str = "pitwall.lap_summary";
 pub const TABLE_VERSION: u32 = 1;
 
 /// The f64 columns of the lap table, in file order (see the `log` module docs).
-pub const F64_COLUMNS: [&str; 9] = ["t", "x", "y", "psi", "vx", "vy", "yaw_rate", "steer", "accel_cmd"];
+pub const F64_COLUMNS: [&str; 9] = [
+    "t",
+    "x",
+    "y",
+    "psi",
+    "vx",
+    "vy",
+    "yaw_rate",
+    "steer",
+    "accel_cmd",
+];
 /// Optional f64 columns (null when the log lacks them).
 pub const OPTIONAL_COLUMNS: [&str; 3] = ["pedal", "ax", "ay"];
 /// Track and derivative columns (f64), after `lap, lap_complete, lap_time_s`.
@@ -110,7 +120,9 @@ pub fn kv_metadata(header: &Header) -> KeyValueMetadata {
 pub fn read_kv_header(path: &Path) -> Result<Option<String>, LogError> {
     let file = std::fs::File::open(path).map_err(|e| LogError::io(path, e))?;
     let mut reader = ParquetReader::new(file);
-    let meta = reader.get_metadata().map_err(|e| LogError::table(path, e))?;
+    let meta = reader
+        .get_metadata()
+        .map_err(|e| LogError::table(path, e))?;
     Ok(meta
         .key_value_metadata()
         .as_ref()
@@ -150,9 +162,35 @@ impl LapTable {
             ($($f:ident),*) => { $( self.$f.append(&mut other.$f); )* };
         }
         app!(
-            t, x, y, psi, vx, vy, yaw_rate, steer, accel_cmd, pedal, ax, ay, lap, lap_complete, lap_time_s, s,
-            s_total, e_y, e_psi, kappa, grade_rad, bank_rad, vx_dot, vy_dot, yaw_rate_dot, e_psi_dot, e_y_dot,
-            s_dot, source_file
+            t,
+            x,
+            y,
+            psi,
+            vx,
+            vy,
+            yaw_rate,
+            steer,
+            accel_cmd,
+            pedal,
+            ax,
+            ay,
+            lap,
+            lap_complete,
+            lap_time_s,
+            s,
+            s_total,
+            e_y,
+            e_psi,
+            kappa,
+            grade_rad,
+            bank_rad,
+            vx_dot,
+            vy_dot,
+            yaw_rate_dot,
+            e_psi_dot,
+            e_y_dot,
+            s_dot,
+            source_file
         );
     }
 
@@ -198,15 +236,25 @@ impl LapTable {
             cols.push(Column::new(name.into(), v.as_slice()));
         }
         cols.push(Column::new("lap".into(), self.lap.as_slice()));
-        cols.push(Column::new("lap_complete".into(), self.lap_complete.as_slice()));
+        cols.push(Column::new(
+            "lap_complete".into(),
+            self.lap_complete.as_slice(),
+        ));
         cols.push(Column::new("lap_time_s".into(), self.lap_time_s.as_slice()));
         for (name, v) in self.track_cols() {
             cols.push(Column::new(name.into(), v.as_slice()));
         }
-        cols.push(Column::new("source_file".into(), self.source_file.as_slice()));
+        cols.push(Column::new(
+            "source_file".into(),
+            self.source_file.as_slice(),
+        ));
         for e in &self.extra {
             // NaN -> null, so that pandas/DuckDB see missing values.
-            let v: Vec<Option<f64>> = e.values.iter().map(|x| x.is_finite().then_some(*x)).collect();
+            let v: Vec<Option<f64>> = e
+                .values
+                .iter()
+                .map(|x| x.is_finite().then_some(*x))
+                .collect();
             cols.push(Column::new(e.name.as_str().into(), v));
         }
         DataFrame::new(self.len(), cols)
@@ -218,16 +266,29 @@ impl LapTable {
             path: path.to_path_buf(),
             signal: name.to_string(),
             column: name.to_string(),
-            found: df.get_column_names().iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", "),
+            found: df
+                .get_column_names()
+                .iter()
+                .map(|s| s.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
             fix: "pass a lap table written by `pitwall ingest`".into(),
         };
         let f64col = |name: &str| -> Result<Vec<Option<f64>>, LogError> {
             let c = df.column(name).map_err(|_| missing(name))?;
-            let c = c.cast(&DataType::Float64).map_err(|e| LogError::table(path, e))?;
-            Ok(c.f64().map_err(|e| LogError::table(path, e))?.iter().collect())
+            let c = c
+                .cast(&DataType::Float64)
+                .map_err(|e| LogError::table(path, e))?;
+            Ok(c.f64()
+                .map_err(|e| LogError::table(path, e))?
+                .iter()
+                .collect())
         };
         let req = |name: &str| -> Result<Vec<f64>, LogError> {
-            Ok(f64col(name)?.into_iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+            Ok(f64col(name)?
+                .into_iter()
+                .map(|v| v.unwrap_or(f64::NAN))
+                .collect())
         };
         let mut t = LapTable {
             t: req("t")?,
@@ -259,11 +320,27 @@ impl LapTable {
             ..Default::default()
         };
         let lap = df.column("lap").map_err(|_| missing("lap"))?;
-        let lap = lap.cast(&DataType::Int32).map_err(|e| LogError::table(path, e))?;
-        t.lap = lap.i32().map_err(|e| LogError::table(path, e))?.iter().map(|v| v.unwrap_or(-1)).collect();
-        let lc = df.column("lap_complete").map_err(|_| missing("lap_complete"))?;
-        t.lap_complete = lc.bool().map_err(|e| LogError::table(path, e))?.iter().map(|v| v.unwrap_or(false)).collect();
-        let sf = df.column("source_file").map_err(|_| missing("source_file"))?;
+        let lap = lap
+            .cast(&DataType::Int32)
+            .map_err(|e| LogError::table(path, e))?;
+        t.lap = lap
+            .i32()
+            .map_err(|e| LogError::table(path, e))?
+            .iter()
+            .map(|v| v.unwrap_or(-1))
+            .collect();
+        let lc = df
+            .column("lap_complete")
+            .map_err(|_| missing("lap_complete"))?;
+        t.lap_complete = lc
+            .bool()
+            .map_err(|e| LogError::table(path, e))?
+            .iter()
+            .map(|v| v.unwrap_or(false))
+            .collect();
+        let sf = df
+            .column("source_file")
+            .map_err(|_| missing("source_file"))?;
         t.source_file = sf
             .str()
             .map_err(|e| LogError::table(path, e))?
@@ -306,21 +383,31 @@ impl LapTable {
 
 /// The summary rows as a DataFrame.
 pub fn summary_dataframe(rows: &[LapSummary]) -> PolarsResult<DataFrame> {
-    let col_f = |name: &str, f: fn(&LapSummary) -> f64| Column::new(name.into(), rows.iter().map(f).collect::<Vec<_>>());
+    let col_f = |name: &str, f: fn(&LapSummary) -> f64| {
+        Column::new(name.into(), rows.iter().map(f).collect::<Vec<_>>())
+    };
     DataFrame::new(
         rows.len(),
         vec![
             Column::new("lap".into(), rows.iter().map(|r| r.lap).collect::<Vec<_>>()),
-            Column::new("lap_complete".into(), rows.iter().map(|r| r.lap_complete).collect::<Vec<_>>()),
+            Column::new(
+                "lap_complete".into(),
+                rows.iter().map(|r| r.lap_complete).collect::<Vec<_>>(),
+            ),
             col_f("t_start_s", |r| r.t_start_s),
             col_f("lap_time_s", |r| r.lap_time_s),
             col_f("distance_m", |r| r.distance_m),
             col_f("max_speed_m_s", |r| r.max_speed_m_s),
             col_f("max_abs_ay_m_s2", |r| r.max_abs_ay_m_s2),
-            Column::new("samples".into(), rows.iter().map(|r| r.samples).collect::<Vec<_>>()),
+            Column::new(
+                "samples".into(),
+                rows.iter().map(|r| r.samples).collect::<Vec<_>>(),
+            ),
             Column::new(
                 "source_file".into(),
-                rows.iter().map(|r| r.source_file.as_str()).collect::<Vec<_>>(),
+                rows.iter()
+                    .map(|r| r.source_file.as_str())
+                    .collect::<Vec<_>>(),
             ),
             col_f("progress_m", |r| r.progress_m),
         ],
@@ -338,17 +425,30 @@ pub fn read_summary(path: &Path) -> Result<(Header, Vec<LapSummary>), LogError> 
     let header = read_checked_header(path, SUMMARY_SCHEMA)?;
     let df = read_df(path)?;
     let get = |name: &str| -> Result<Column, LogError> {
-        df.column(name).cloned().map_err(|_| LogError::MissingColumn {
-            path: path.to_path_buf(),
-            signal: name.into(),
-            column: name.into(),
-            found: df.get_column_names().iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", "),
-            fix: "pass a summary written by `pitwall ingest`".into(),
-        })
+        df.column(name)
+            .cloned()
+            .map_err(|_| LogError::MissingColumn {
+                path: path.to_path_buf(),
+                signal: name.into(),
+                column: name.into(),
+                found: df
+                    .get_column_names()
+                    .iter()
+                    .map(|s| s.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                fix: "pass a summary written by `pitwall ingest`".into(),
+            })
     };
     let f = |name: &str| -> Result<Vec<f64>, LogError> {
-        let c = get(name)?.cast(&DataType::Float64).map_err(|e| LogError::table(path, e))?;
-        Ok(c.f64().map_err(|e| LogError::table(path, e))?.iter().map(|v| v.unwrap_or(f64::NAN)).collect())
+        let c = get(name)?
+            .cast(&DataType::Float64)
+            .map_err(|e| LogError::table(path, e))?;
+        Ok(c.f64()
+            .map_err(|e| LogError::table(path, e))?
+            .iter()
+            .map(|v| v.unwrap_or(f64::NAN))
+            .collect())
     };
     let lap: Vec<i32> = get("lap")?
         .cast(&DataType::Int32)
@@ -409,7 +509,10 @@ pub fn summary_path(out: &Path) -> PathBuf {
         Some(e) if e.eq_ignore_ascii_case("parquet") => out.with_extension(""),
         _ => out.to_path_buf(),
     };
-    let mut name = stem.file_name().map(|n| n.to_os_string()).unwrap_or_default();
+    let mut name = stem
+        .file_name()
+        .map(|n| n.to_os_string())
+        .unwrap_or_default();
     name.push(".laps.parquet");
     stem.with_file_name(name)
 }
@@ -427,7 +530,9 @@ fn write_df(path: &Path, df: &mut DataFrame, header: &Header) -> Result<(), LogE
 
 fn read_df(path: &Path) -> Result<DataFrame, LogError> {
     let file = std::fs::File::open(path).map_err(|e| LogError::io(path, e))?;
-    ParquetReader::new(file).finish().map_err(|e| LogError::table(path, e))
+    ParquetReader::new(file)
+        .finish()
+        .map_err(|e| LogError::table(path, e))
 }
 
 fn read_checked_header(path: &Path, schema: &str) -> Result<Header, LogError> {

@@ -24,7 +24,17 @@ use super::raw::{ControlSample, ExtraColumn, RawLog, StateSample};
 use super::table::read_kv_header;
 
 /// Required signals of a tabular log.
-pub const REQUIRED: [&str; 9] = ["t", "x", "y", "psi", "vx", "vy", "yaw_rate", "steer", "accel_cmd"];
+pub const REQUIRED: [&str; 9] = [
+    "t",
+    "x",
+    "y",
+    "psi",
+    "vx",
+    "vy",
+    "yaw_rate",
+    "steer",
+    "accel_cmd",
+];
 /// Optional signals.
 pub const OPTIONAL: [&str; 3] = ["pedal", "ax", "ay"];
 
@@ -142,7 +152,12 @@ impl ColumnMap {
             if !REQUIRED.contains(&name.as_str()) && !OPTIONAL.contains(&name.as_str()) {
                 return Err(bad(format!(
                     "[signals] `{name}` is not a LOG_FORMAT signal ({}); put other columns under [extra]",
-                    REQUIRED.iter().chain(&OPTIONAL).copied().collect::<Vec<_>>().join(", ")
+                    REQUIRED
+                        .iter()
+                        .chain(&OPTIONAL)
+                        .copied()
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 )));
             }
         }
@@ -158,7 +173,9 @@ impl ColumnMap {
 fn check_conversion(c: &Conversion, name: &str, top: bool) -> Result<(), String> {
     let kinds = c.column.is_some() as u8 + c.sum.is_some() as u8 + c.derivative_of.is_some() as u8;
     if kinds != 1 {
-        return Err(format!("`{name}`: give exactly one of `column`, `sum`, `derivative_of`"));
+        return Err(format!(
+            "`{name}`: give exactly one of `column`, `sum`, `derivative_of`"
+        ));
     }
     if let Some(u) = &c.unit {
         if unit_factor(u).is_none() {
@@ -192,7 +209,9 @@ pub fn read_tabular(path: &Path, map: Option<&ColumnMap>) -> Result<ReadOutcome,
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    let len = std::fs::metadata(path).map_err(|e| LogError::io(path, e))?.len();
+    let len = std::fs::metadata(path)
+        .map_err(|e| LogError::io(path, e))?
+        .len();
     if len == 0 {
         return Err(LogError::Empty {
             path: path.to_path_buf(),
@@ -205,7 +224,9 @@ pub fn read_tabular(path: &Path, map: Option<&ColumnMap>) -> Result<ReadOutcome,
     } else {
         let header = read_kv_header(path).ok().flatten();
         let file = std::fs::File::open(path).map_err(|e| LogError::io(path, e))?;
-        let df = ParquetReader::new(file).finish().map_err(|e| LogError::table(path, e))?;
+        let df = ParquetReader::new(file)
+            .finish()
+            .map_err(|e| LogError::table(path, e))?;
         let mut out = frame_to_log(path, &df, map)?;
         out.pitwall_header = header;
         Ok(out)
@@ -213,7 +234,11 @@ pub fn read_tabular(path: &Path, map: Option<&ColumnMap>) -> Result<ReadOutcome,
 }
 
 /// Reads CSV bytes (tests, fuzzing); `path` names the file in messages.
-pub fn read_csv_bytes(path: &Path, bytes: &[u8], map: Option<&ColumnMap>) -> Result<ReadOutcome, LogError> {
+pub fn read_csv_bytes(
+    path: &Path,
+    bytes: &[u8],
+    map: Option<&ColumnMap>,
+) -> Result<ReadOutcome, LogError> {
     let (names, skip) = csv_header(path, bytes)?;
     let opts = CsvReadOptions::default()
         .with_has_header(false)
@@ -242,12 +267,17 @@ pub fn read_csv_bytes(path: &Path, bytes: &[u8], map: Option<&ColumnMap>) -> Res
         });
     }
     let mut df = df;
-    df.set_column_names(&names.iter().map(|s| PlSmallStr::from(s.as_str())).collect::<Vec<_>>())
-        .map_err(|e| LogError::Decode {
-            path: path.to_path_buf(),
-            what: "the header".into(),
-            message: format!("{e} (are two columns named alike?)"),
-        })?;
+    df.set_column_names(
+        &names
+            .iter()
+            .map(|s| PlSmallStr::from(s.as_str()))
+            .collect::<Vec<_>>(),
+    )
+    .map_err(|e| LogError::Decode {
+        path: path.to_path_buf(),
+        what: "the header".into(),
+        message: format!("{e} (are two columns named alike?)"),
+    })?;
     frame_to_log(path, &df, map)
 }
 
@@ -264,8 +294,15 @@ fn csv_header(path: &Path, bytes: &[u8]) -> Result<(Vec<String>, usize), LogErro
             break;
         }
     }
-    let split = |l: &str| -> Vec<String> { l.split(',').map(|c| c.trim().trim_matches('"').to_string()).collect() };
-    let looks_numeric = |l: &str| l.split(',').all(|f| f.trim().is_empty() || f.trim().parse::<f64>().is_ok());
+    let split = |l: &str| -> Vec<String> {
+        l.split(',')
+            .map(|c| c.trim().trim_matches('"').to_string())
+            .collect()
+    };
+    let looks_numeric = |l: &str| {
+        l.split(',')
+            .all(|f| f.trim().is_empty() || f.trim().parse::<f64>().is_ok())
+    };
     match lines.next() {
         Some(first) if !looks_numeric(first) => Ok((split(first), comments.len() + 1)),
         Some(_) => {
@@ -289,7 +326,11 @@ fn csv_header(path: &Path, bytes: &[u8]) -> Result<(Vec<String>, usize), LogErro
 }
 
 /// A column as f64 with nulls; `None` when missing.
-fn column_f64(path: &Path, df: &DataFrame, name: &str) -> Result<Option<Vec<Option<f64>>>, LogError> {
+fn column_f64(
+    path: &Path,
+    df: &DataFrame,
+    name: &str,
+) -> Result<Option<Vec<Option<f64>>>, LogError> {
     let Ok(c) = df.column(name) else {
         return Ok(None);
     };
@@ -298,7 +339,11 @@ fn column_f64(path: &Path, df: &DataFrame, name: &str) -> Result<Option<Vec<Opti
         Ok(c) => c,
         Err(e) => return Err(LogError::table(path, e)),
     };
-    let v: Vec<Option<f64>> = c.f64().map_err(|e| LogError::table(path, e))?.iter().collect();
+    let v: Vec<Option<f64>> = c
+        .f64()
+        .map_err(|e| LogError::table(path, e))?
+        .iter()
+        .collect();
     Ok(Some(v))
 }
 
@@ -312,7 +357,12 @@ struct Ctx<'a> {
 
 impl Ctx<'_> {
     fn found(&self) -> String {
-        self.df.get_column_names().iter().map(|s| s.as_str()).collect::<Vec<_>>().join(", ")
+        self.df
+            .get_column_names()
+            .iter()
+            .map(|s| s.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
     }
 
     fn raw_column(&mut self, signal: &str, name: &str) -> Result<Vec<f64>, LogError> {
@@ -338,7 +388,12 @@ impl Ctx<'_> {
         Ok(v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect())
     }
 
-    fn convert(&mut self, signal: &str, c: &Conversion, resolved: &BTreeMap<String, Vec<f64>>) -> Result<Vec<f64>, LogError> {
+    fn convert(
+        &mut self,
+        signal: &str,
+        c: &Conversion,
+        resolved: &BTreeMap<String, Vec<f64>>,
+    ) -> Result<Vec<f64>, LogError> {
         let mut v = if let Some(col) = &c.column {
             self.raw_column(signal, col)?
         } else if let Some(terms) = &c.sum {
@@ -362,7 +417,8 @@ impl Ctx<'_> {
             ));
             d
         };
-        let factor = c.unit.as_deref().and_then(unit_factor).unwrap_or(1.0) * c.scale.unwrap_or(1.0);
+        let factor =
+            c.unit.as_deref().and_then(unit_factor).unwrap_or(1.0) * c.scale.unwrap_or(1.0);
         let offset = c.offset.unwrap_or(0.0);
         if factor != 1.0 || offset != 0.0 {
             v.iter_mut().for_each(|x| *x = *x * factor + offset);
@@ -430,7 +486,11 @@ fn shift_series(t: &[f64], v: &[f64], shift: f64) -> Vec<f64> {
 }
 
 /// Turns a DataFrame into a raw log through the column map.
-fn frame_to_log(path: &Path, df: &DataFrame, map: Option<&ColumnMap>) -> Result<ReadOutcome, LogError> {
+fn frame_to_log(
+    path: &Path,
+    df: &DataFrame,
+    map: Option<&ColumnMap>,
+) -> Result<ReadOutcome, LogError> {
     let default_map = ColumnMap::default();
     let map = map.unwrap_or(&default_map);
     let spec_of = |name: &str| -> SignalSpec {
@@ -449,10 +509,13 @@ fn frame_to_log(path: &Path, df: &DataFrame, map: Option<&ColumnMap>) -> Result<
     let mut resolved: BTreeMap<String, Vec<f64>> = BTreeMap::new();
     let missing_fix = |signal: &str| -> String {
         match signal {
-            "accel_cmd" => "name its column in a column map (--columns map.toml), or derive it there: \
+            "accel_cmd" => {
+                "name its column in a column map (--columns map.toml), or derive it there: \
                             accel_cmd = { derivative_of = \"vx\" } (see data/columns/README.md)"
+                    .into()
+            }
+            _ => "name its column in a column map (--columns map.toml, see data/columns/README.md)"
                 .into(),
-            _ => "name its column in a column map (--columns map.toml, see data/columns/README.md)".into(),
         }
     };
     for signal in REQUIRED.iter().chain(&OPTIONAL) {
@@ -495,7 +558,10 @@ fn frame_to_log(path: &Path, df: &DataFrame, map: Option<&ColumnMap>) -> Result<
     if map.map.passthrough {
         for name in df.get_column_names().iter().map(|s| s.as_str()) {
             let taken = ctx.used.iter().any(|u| u == name) || extra.iter().any(|e| e.name == name);
-            let numeric = df.column(name).map(|c| c.dtype().is_primitive_numeric()).unwrap_or(false);
+            let numeric = df
+                .column(name)
+                .map(|c| c.dtype().is_primitive_numeric())
+                .unwrap_or(false);
             if !taken && numeric {
                 if let Some(v) = column_f64(path, df, name)? {
                     extra.push(ExtraColumn {
@@ -508,8 +574,17 @@ fn frame_to_log(path: &Path, df: &DataFrame, map: Option<&ColumnMap>) -> Result<
     }
     let get = |name: &str| resolved.get(name);
     let r = |name: &str| get(name).expect("required signals resolved");
-    let (t, x, y, psi, vx, vy, wz, steer, acc) =
-        (r("t"), r("x"), r("y"), r("psi"), r("vx"), r("vy"), r("yaw_rate"), r("steer"), r("accel_cmd"));
+    let (t, x, y, psi, vx, vy, wz, steer, acc) = (
+        r("t"),
+        r("x"),
+        r("y"),
+        r("psi"),
+        r("vx"),
+        r("vy"),
+        r("yaw_rate"),
+        r("steer"),
+        r("accel_cmd"),
+    );
     let opt = |name: &str, k: usize| get(name).map(|v| v[k]).filter(|v| v.is_finite());
     let n = t.len();
     let state = (0..n)
@@ -548,7 +623,8 @@ fn frame_to_log(path: &Path, df: &DataFrame, map: Option<&ColumnMap>) -> Result<
 
 /// Path of a column map, for messages.
 pub fn describe(map: Option<&Path>) -> String {
-    map.map(|p| p.display().to_string()).unwrap_or_else(|| "LOG_FORMAT names".into())
+    map.map(|p| p.display().to_string())
+        .unwrap_or_else(|| "LOG_FORMAT names".into())
 }
 
 #[cfg(test)]
@@ -565,7 +641,10 @@ mod tests {
         let out = read_csv_bytes(Path::new("a.csv"), CSV.as_bytes(), None).unwrap();
         let l = &out.log;
         assert_eq!(l.state.len(), 2);
-        assert_eq!((l.state[1].t, l.state[1].x, l.control[1].steer), (0.1, 2.0, 0.02));
+        assert_eq!(
+            (l.state[1].t, l.state[1].x, l.control[1].steer),
+            (0.1, 2.0, 0.02)
+        );
         assert!(l.control_on_state_times);
         assert_eq!(l.extra_columns[0].name, "wheel");
         assert_eq!(l.extra_columns[0].values, vec![7.0, 8.0]);
@@ -606,7 +685,13 @@ mod tests {
         // d(vx)/dt of a constant: 0 (1e-9: SG weights sum to 0 up to round-off, / dt).
         assert!(l.control.iter().all(|c| c.accel_cmd.abs() < 1e-9));
         assert!(l.extra_columns.is_empty());
-        assert!(out.warnings.iter().any(|w| w.contains("derived as d(vx)/dt")), "{:?}", out.warnings);
+        assert!(
+            out.warnings
+                .iter()
+                .any(|w| w.contains("derived as d(vx)/dt")),
+            "{:?}",
+            out.warnings
+        );
     }
 
     #[test]
@@ -614,7 +699,10 @@ mod tests {
         let csv = "t,x,y,psi,vx,vy,yaw_rate,steer\n0,0,0,0,0,0,0,0\n";
         let e = read_csv_bytes(Path::new("c.csv"), csv.as_bytes(), None).unwrap_err();
         let m = e.to_string();
-        assert!(m.contains("c.csv") && m.contains("accel_cmd") && m.contains("derivative_of"), "{m}");
+        assert!(
+            m.contains("c.csv") && m.contains("accel_cmd") && m.contains("derivative_of"),
+            "{m}"
+        );
     }
 
     #[test]
@@ -622,7 +710,11 @@ mod tests {
         let p = Path::new("m.toml");
         let e = ColumnMap::parse(p, "[signals]\nspeed = \"v\"\n").unwrap_err();
         assert!(e.to_string().contains("not a LOG_FORMAT signal"), "{e}");
-        let e = ColumnMap::parse(p, "[signals]\nsteer = { column = \"d\", unit = \"grad\" }\n").unwrap_err();
+        let e = ColumnMap::parse(
+            p,
+            "[signals]\nsteer = { column = \"d\", unit = \"grad\" }\n",
+        )
+        .unwrap_err();
         assert!(e.to_string().contains("unknown unit `grad`"), "{e}");
         let e = ColumnMap::parse(p, "[signals]\nsteer = { unit = \"deg\" }\n").unwrap_err();
         assert!(e.to_string().contains("exactly one of"), "{e}");

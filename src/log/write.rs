@@ -124,7 +124,13 @@ fn log_time_ns(t: f64) -> u64 {
     (t * 1e9).round().max(0.0) as u64
 }
 
-fn put(w: &mut McapW<'_>, channel: u16, seq: &mut u32, t: f64, data: &[u8]) -> mcap::McapResult<()> {
+fn put(
+    w: &mut McapW<'_>,
+    channel: u16,
+    seq: &mut u32,
+    t: f64,
+    data: &[u8],
+) -> mcap::McapResult<()> {
     let ns = log_time_ns(t);
     w.write_to_known_channel(
         &mcap::records::MessageHeader {
@@ -209,8 +215,16 @@ pub fn control_json(c: &ControlSample, buf: &mut Vec<u8>) {
 
 fn write_mcap_json(path: &Path, log: &RawLog, header: &Header) -> Result<(), LogError> {
     write_mcap(path, header, "", |w| {
-        let s = w.add_schema("pitwall.vehicle.state", "jsonschema", STATE_SCHEMA.as_bytes())?;
-        let c = w.add_schema("pitwall.vehicle.control", "jsonschema", CONTROL_SCHEMA.as_bytes())?;
+        let s = w.add_schema(
+            "pitwall.vehicle.state",
+            "jsonschema",
+            STATE_SCHEMA.as_bytes(),
+        )?;
+        let c = w.add_schema(
+            "pitwall.vehicle.control",
+            "jsonschema",
+            CONTROL_SCHEMA.as_bytes(),
+        )?;
         let meta = BTreeMap::new();
         let sc = w.add_channel(s, super::mcap_json::STATE_TOPIC, "json", &meta)?;
         let cc = w.add_channel(c, super::mcap_json::CONTROL_TOPIC, "json", &meta)?;
@@ -233,7 +247,8 @@ fn write_mcap_json(path: &Path, log: &RawLog, header: &Header) -> Result<(), Log
                     put(w, cc, &mut seq[1], c.t, &buf)?;
                 }
                 Event::Extra(k, m) => {
-                    let data = serde_json::to_vec(&m.data).map_err(|e| mcap::McapError::Io(io_other(e)))?;
+                    let data = serde_json::to_vec(&m.data)
+                        .map_err(|e| mcap::McapError::Io(io_other(e)))?;
                     put(w, extra_ids[k], &mut seq[2 + k], m.t, &data)?;
                 }
             }
@@ -246,7 +261,8 @@ fn write_mcap_json(path: &Path, log: &RawLog, header: &Header) -> Result<(), Log
 fn tabular_columns(log: &RawLog) -> Vec<(&'static str, Vec<Option<f64>>)> {
     let (aligned, first) = align_control(&log.state, &log.control);
     let state = &log.state[first..];
-    let col = |f: &dyn Fn(&StateSample) -> f64| state.iter().map(|s| Some(f(s))).collect::<Vec<_>>();
+    let col =
+        |f: &dyn Fn(&StateSample) -> f64| state.iter().map(|s| Some(f(s))).collect::<Vec<_>>();
     let mut cols = vec![
         ("t", col(&|s| s.t)),
         ("x", col(&|s| s.x)),
@@ -256,7 +272,10 @@ fn tabular_columns(log: &RawLog) -> Vec<(&'static str, Vec<Option<f64>>)> {
         ("vy", col(&|s| s.vy)),
         ("yaw_rate", col(&|s| s.yaw_rate)),
         ("steer", aligned.iter().map(|c| Some(c.steer)).collect()),
-        ("accel_cmd", aligned.iter().map(|c| Some(c.accel_cmd)).collect()),
+        (
+            "accel_cmd",
+            aligned.iter().map(|c| Some(c.accel_cmd)).collect(),
+        ),
     ];
     let pedal: Vec<Option<f64>> = aligned.iter().map(|c| c.pedal).collect();
     let ax: Vec<Option<f64>> = state.iter().map(|s| s.ax).collect();
@@ -298,7 +317,14 @@ fn write_parquet(path: &Path, log: &RawLog, header: &Header) -> Result<(), LogEr
     let cols = tabular_columns(log);
     let columns: Vec<Column> = cols
         .into_iter()
-        .map(|(name, v)| Column::new(name.into(), v.into_iter().map(|x| x.filter(|x| x.is_finite())).collect::<Vec<_>>()))
+        .map(|(name, v)| {
+            Column::new(
+                name.into(),
+                v.into_iter()
+                    .map(|x| x.filter(|x| x.is_finite()))
+                    .collect::<Vec<_>>(),
+            )
+        })
         .collect();
     let mut df = DataFrame::new_infer_height(columns).map_err(|e| LogError::table(path, e))?;
     artefact::write_atomic(path, |f| {
@@ -399,7 +425,11 @@ mod tests {
                 // The last command issued at or before the state sample (compared as floats:
                 // 3 * 0.05 > 15 * 0.01 in binary).
                 let held = log.control.iter().rev().find(|c| c.t <= s.t).unwrap();
-                assert_eq!((c.steer, c.accel_cmd, c.pedal), (held.steer, held.accel_cmd, held.pedal), "{name} row {k}");
+                assert_eq!(
+                    (c.steer, c.accel_cmd, c.pedal),
+                    (held.steer, held.accel_cmd, held.pedal),
+                    "{name} row {k}"
+                );
             }
         }
     }
@@ -420,10 +450,16 @@ mod tests {
             // of pi (|psi| < 3 here, so no wrap).
             assert!((s.t - r.t).abs() < 1e-9);
             assert!((s.psi - r.psi).abs() < 1e-14, "{} {}", s.psi, r.psi);
-            assert_eq!((s.x, s.y, s.vx, s.vy, s.yaw_rate), (r.x, r.y, r.vx, r.vy, r.yaw_rate));
+            assert_eq!(
+                (s.x, s.y, s.vx, s.vy, s.yaw_rate),
+                (r.x, r.y, r.vx, r.vy, r.yaw_rate)
+            );
         }
         for (c, r) in log.control.iter().zip(&back.log.control) {
-            assert_eq!((r.steer, r.accel_cmd), (c.steer as f32 as f64, c.accel_cmd as f32 as f64));
+            assert_eq!(
+                (r.steer, r.accel_cmd),
+                (c.steer as f32 as f64, c.accel_cmd as f32 as f64)
+            );
         }
     }
 
@@ -440,9 +476,13 @@ mod tests {
         assert!(n > 1000 && n < 30_000, "{n}");
         assert_eq!(out.log.state[..], log.state[..n]);
         let w = out.warnings.join("\n");
-        assert!(w.contains("cut.mcap: file truncated") && w.contains(&format!("of {}", cut.len())), "{w}");
+        assert!(
+            w.contains("cut.mcap: file truncated") && w.contains(&format!("of {}", cut.len())),
+            "{w}"
+        );
         // Cut inside the very first record: nothing readable is an error naming the file.
-        let e = read_mcap_bytes(Path::new("cut.mcap"), &bytes[..30], &McapOptions::default()).unwrap_err();
+        let e = read_mcap_bytes(Path::new("cut.mcap"), &bytes[..30], &McapOptions::default())
+            .unwrap_err();
         assert!(e.to_string().contains("cut.mcap"), "{e}");
     }
 
@@ -455,7 +495,8 @@ mod tests {
         // Flip a byte in the middle of the file (inside a chunk's compressed data).
         let mid = bytes.len() / 2;
         bytes[mid] ^= 0x55;
-        let e = read_mcap_bytes(Path::new("bad.mcap"), &bytes, &McapOptions::default()).unwrap_err();
+        let e =
+            read_mcap_bytes(Path::new("bad.mcap"), &bytes, &McapOptions::default()).unwrap_err();
         assert!(matches!(e, LogError::BadChunkCrc { .. }), "{e}");
         assert!(e.to_string().contains("--skip-bad-chunks"), "{e}");
         let opts = McapOptions {
@@ -463,7 +504,13 @@ mod tests {
             ..Default::default()
         };
         let out = read_mcap_bytes(Path::new("bad.mcap"), &bytes, &opts).unwrap();
-        assert!(out.warnings.iter().any(|w| w.contains("skipped the corrupt chunk")), "{:?}", out.warnings);
+        assert!(
+            out.warnings
+                .iter()
+                .any(|w| w.contains("skipped the corrupt chunk")),
+            "{:?}",
+            out.warnings
+        );
         assert!(out.log.state.len() < 30_000 && out.log.state.len() > 20_000);
     }
 
@@ -478,7 +525,10 @@ mod tests {
         };
         let e = read_mcap(&p, &opts).unwrap_err();
         let m = e.to_string();
-        assert!(m.contains("/ctrl") && m.contains("/vehicle/control [pitwall.vehicle.control, json]"), "{m}");
+        assert!(
+            m.contains("/ctrl") && m.contains("/vehicle/control [pitwall.vehicle.control, json]"),
+            "{m}"
+        );
     }
 
     #[test]
@@ -487,7 +537,10 @@ mod tests {
         let p = dir.path().join("a.mcap");
         let mut log = sample_log(10);
         log.state[3].vx = f64::NAN;
-        assert!(matches!(write_log(&p, &log, &header()), Err(LogError::NonFinite { .. })));
+        assert!(matches!(
+            write_log(&p, &log, &header()),
+            Err(LogError::NonFinite { .. })
+        ));
         assert!(!p.exists());
         let e = write_log(&dir.path().join("a.txt"), &sample_log(10), &header()).unwrap_err();
         assert!(matches!(e, LogError::UnknownFormat { .. }), "{e}");

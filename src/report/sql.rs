@@ -79,14 +79,22 @@ pub fn read_table(path: &Path) -> Result<DataFrame, SqlError> {
 }
 
 /// Runs `sql` (read from `sql_path`, which names it in errors) over the named tables.
-pub fn run_query(sql_path: &Path, sql: &str, tables: &[(String, PathBuf)]) -> Result<DataFrame, SqlError> {
+pub fn run_query(
+    sql_path: &Path,
+    sql: &str,
+    tables: &[(String, PathBuf)],
+) -> Result<DataFrame, SqlError> {
     let mut ctx = SQLContext::new();
     let mut listing = Vec::new();
     for (name, path) in tables {
         let df = read_table(path)?;
         listing.push(format!(
             "{name} ({})",
-            df.get_column_names().iter().map(|c| c.as_str()).collect::<Vec<_>>().join(", ")
+            df.get_column_names()
+                .iter()
+                .map(|c| c.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
         ));
         ctx.register(name, df.lazy());
     }
@@ -114,10 +122,11 @@ pub fn to_json_rows(df: &DataFrame) -> Vec<serde_json::Value> {
                     Ok(AnyValue::Boolean(b)) => b.into(),
                     Ok(AnyValue::String(s)) => s.into(),
                     Ok(AnyValue::StringOwned(s)) => s.as_str().into(),
-                    Ok(AnyValue::Float64(x)) => serde_json::Number::from_f64(x).map_or(serde_json::Value::Null, Into::into),
-                    Ok(AnyValue::Float32(x)) => {
-                        serde_json::Number::from_f64(x as f64).map_or(serde_json::Value::Null, Into::into)
+                    Ok(AnyValue::Float64(x)) => {
+                        serde_json::Number::from_f64(x).map_or(serde_json::Value::Null, Into::into)
                     }
+                    Ok(AnyValue::Float32(x)) => serde_json::Number::from_f64(x as f64)
+                        .map_or(serde_json::Value::Null, Into::into),
                     Ok(v) => match v.extract::<i64>() {
                         Some(n) => n.into(),
                         None => v.to_string().into(),
@@ -165,7 +174,9 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("t.parquet");
         let mut df = df!("lap" => [0i32, 1, 1, 2], "vx" => [1.0, 2.0, 4.0, 8.0]).unwrap();
-        ParquetWriter::new(std::fs::File::create(&p).unwrap()).finish(&mut df).unwrap();
+        ParquetWriter::new(std::fs::File::create(&p).unwrap())
+            .finish(&mut df)
+            .unwrap();
         let tables = vec![parse_table_arg(&format!("laps={}", p.display())).unwrap()];
         let sql = "-- mean speed per lap\nSELECT lap, AVG(vx) AS vx_mean FROM laps GROUP BY lap ORDER BY lap";
         let out = run_query(Path::new("q.sql"), sql, &tables).unwrap();
@@ -174,12 +185,18 @@ mod tests {
         assert_eq!(rows[1]["vx_mean"], 3.0);
         assert_eq!(rows[2]["lap"], 2);
         let e = run_query(Path::new("q.sql"), "SELECT nope FROM laps", &tables).unwrap_err();
-        assert!(e.to_string().contains("q.sql") && e.to_string().contains("laps (lap, vx)"), "{e}");
+        assert!(
+            e.to_string().contains("q.sql") && e.to_string().contains("laps (lap, vx)"),
+            "{e}"
+        );
         assert!(parse_table_arg("laps").is_err());
         let csv = dir.path().join("r.csv");
         let mut out = out;
         write_result(&csv, &mut out, &Header::new("pitwall.query", 1)).unwrap();
         let text = std::fs::read_to_string(&csv).unwrap();
-        assert!(text.starts_with("# schema: pitwall.query\n") && text.contains("lap,vx_mean\n0,1.0\n"), "{text}");
+        assert!(
+            text.starts_with("# schema: pitwall.query\n") && text.contains("lap,vx_mean\n0,1.0\n"),
+            "{text}"
+        );
     }
 }
