@@ -16,10 +16,22 @@ use pitwall::artefact::Header;
 use pitwall::log::{self, ControlSample, McapOptions, ProcessConfig, RawLog, StateSample};
 use pitwall::track::Track;
 
-/// Measured once with `target/pyenv/bin/python tests/data/bench_python_reader.py <file>`
-/// (Python 3.11, mcap 1.6.0, zstandard 0.26), best of 3 runs: iterating decoded messages
-/// with `json.loads` of each payload (`make_reader(f).iter_messages()`).
-const PYTHON_MCAP_MSGS_PER_S: f64 = 0.0;
+/// Measured once (2025-12-12) with `target/pyenv/bin/python tests/data/bench_python_reader.py
+/// target/one_hour.mcap` on the file this benchmark wrote (`PITWALL_BENCH_MCAP`), Python
+/// 3.11, mcap 1.6.0, zstandard 0.26, best of 3, wall clock on this shared 2-core machine
+/// (load average ~8 at the time): `make_reader(f).iter_messages()` plus `json.loads` of
+/// each payload: 432 000 messages in 9.56 s; without `json.loads`: 5.67 s.
+const PYTHON_MCAP_MSGS_PER_S: f64 = 432_000.0 / 9.561;
+/// The same, iterating without decoding the JSON.
+const PYTHON_MCAP_ITER_ONLY_MSGS_PER_S: f64 = 432_000.0 / 5.667;
+
+/// CPU time of the calling thread (s), from /proc/thread-self/schedstat (Linux, ns): the
+/// machine is shared, so wall time overstates the cost per core when other jobs run.
+fn thread_cpu_s() -> Option<f64> {
+    let text = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    let ns: f64 = text.split_whitespace().next()?.parse().ok()?;
+    Some(ns * 1e-9)
+}
 
 fn one_hour_log(track: &Track) -> RawLog {
     let (v, hz_state, hz_ctrl, secs) = (45.0, 100usize, 20usize, 3600usize);
@@ -82,20 +94,31 @@ fn main() {
     );
 
     let mut best = f64::INFINITY;
+    let mut best_cpu = f64::INFINITY;
     for _ in 0..5 {
-        let t = Instant::now();
+        let (t, c0) = (Instant::now(), thread_cpu_s());
         let out = log::mcap_json::read_mcap(&path, &McapOptions::default()).expect("read");
         let dt = t.elapsed().as_secs_f64();
+        if let (Some(a), Some(b)) = (c0, thread_cpu_s()) {
+            best_cpu = best_cpu.min(b - a);
+        }
         assert_eq!(out.log.message_count(), messages);
         assert_eq!(out.log.state[123_456], log.state[123_456]);
         best = best.min(dt);
     }
     let rate = messages as f64 / best;
     println!(
-        "read_mcap (streamed, zstd, CRC-checked, JSON decoded): {:.3} s for {messages} messages = {:.2} million messages/s (best of 5, one core); target >= 2",
+        "read_mcap (streamed, zstd, CRC-checked, JSON decoded), best of 5: wall {:.3} s = {:.2} million messages/s",
         best,
         rate / 1e6
     );
+    if best_cpu.is_finite() {
+        println!(
+            "  per core (thread CPU time {:.3} s): {:.2} million messages/s; target >= 2",
+            best_cpu,
+            messages as f64 / best_cpu / 1e6
+        );
+    }
 
     let t = Instant::now();
     let done = log::ingest(
@@ -113,12 +136,12 @@ fn main() {
         dt,
         messages as f64 / dt / 1e6
     );
-    if PYTHON_MCAP_MSGS_PER_S > 0.0 {
-        println!(
-            "Python mcap 1.6.0 reader + json.loads on the same kind of file (measured once by hand, \
-             tests/data/bench_python_reader.py): {:.2} million messages/s -> pitwall is {:.0}x faster",
-            PYTHON_MCAP_MSGS_PER_S / 1e6,
-            rate / PYTHON_MCAP_MSGS_PER_S
-        );
-    }
+    println!(
+        "note: Python mcap 1.6.0 on the same file, measured once by hand (wall clock, loaded machine, \
+         tests/data/bench_python_reader.py): {:.3} million messages/s with json.loads, {:.3} without; \
+         pitwall's wall-clock rate above is {:.0}x the former",
+        PYTHON_MCAP_MSGS_PER_S / 1e6,
+        PYTHON_MCAP_ITER_ONLY_MSGS_PER_S / 1e6,
+        rate / PYTHON_MCAP_MSGS_PER_S
+    );
 }

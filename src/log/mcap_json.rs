@@ -759,18 +759,17 @@ fn decode_fields(data: &[u8], names: &[&str], out: &mut [Option<f64>]) -> Result
 /// Scans a flat JSON object whose values are numbers or null, calling `f(key, value)` per
 /// member. Returns `Err(())` for any other shape (the caller falls back to serde_json), so it
 /// never has to be a complete JSON parser.
-fn scan_flat_object(b: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Result<(), ()> {
+fn scan_flat_object(data: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Result<(), ()> {
+    // One UTF-8 check per message (a fast pass over ASCII); numbers are then sliced from it.
+    let text = std::str::from_utf8(data).map_err(|_| ())?;
+    let b = text.as_bytes();
     let mut i = skip_ws(b, 0);
     if b.get(i) != Some(&b'{') {
         return Err(());
     }
     i = skip_ws(b, i + 1);
     if b.get(i) == Some(&b'}') {
-        return if skip_ws(b, i + 1) == b.len() {
-            Ok(())
-        } else {
-            Err(())
-        };
+        return if skip_ws(b, i + 1) == b.len() { Ok(()) } else { Err(()) };
     }
     loop {
         if b.get(i) != Some(&b'"') {
@@ -793,16 +792,10 @@ fn scan_flat_object(b: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Result<(
             return Err(());
         }
         i = skip_ws(b, i + 1);
-        let value_start = i;
-        while i < b.len() && matches!(b[i], b'0'..=b'9' | b'-' | b'+' | b'.' | b'e' | b'E') {
-            i += 1;
-        }
-        let value = if i > value_start {
-            let text = std::str::from_utf8(&b[value_start..i]).map_err(|_| ())?;
-            if !is_json_number(text.as_bytes()) {
-                return Err(());
-            }
-            Some(text.parse::<f64>().map_err(|_| ())?)
+        let value = if let Some(end) = json_number_end(b, i) {
+            let v = text[i..end].parse::<f64>().map_err(|_| ())?;
+            i = end;
+            Some(v)
         } else if b[i..].starts_with(b"null") {
             i += 4;
             None
@@ -814,56 +807,46 @@ fn scan_flat_object(b: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Result<(
         match b.get(i) {
             Some(b',') => i = skip_ws(b, i + 1),
             Some(b'}') => {
-                return if skip_ws(b, i + 1) == b.len() {
-                    Ok(())
-                } else {
-                    Err(())
-                };
+                return if skip_ws(b, i + 1) == b.len() { Ok(()) } else { Err(()) };
             }
             _ => return Err(()),
         }
     }
 }
 
-/// JSON number grammar: `-? (0 | [1-9][0-9]*) (. [0-9]+)? ([eE] [+-]? [0-9]+)?`.
-fn is_json_number(s: &[u8]) -> bool {
-    let mut i = 0;
-    if s.get(i) == Some(&b'-') {
-        i += 1;
-    }
-    match s.get(i) {
-        Some(b'0') => i += 1,
-        Some(b'1'..=b'9') => {
-            while matches!(s.get(i), Some(b'0'..=b'9')) {
-                i += 1;
-            }
-        }
-        _ => return false,
-    }
-    if s.get(i) == Some(&b'.') {
-        i += 1;
+/// End of the JSON number starting at `i`, if one does:
+/// `-? (0 | [1-9][0-9]*) (. [0-9]+)? ([eE] [+-]? [0-9]+)?`.
+fn json_number_end(s: &[u8], mut i: usize) -> Option<usize> {
+    let digits = |s: &[u8], mut i: usize| {
         let start = i;
         while matches!(s.get(i), Some(b'0'..=b'9')) {
             i += 1;
         }
-        if i == start {
-            return false;
-        }
+        (i > start).then_some(i)
+    };
+    if s.get(i) == Some(&b'-') {
+        i += 1;
+    }
+    i = match s.get(i) {
+        Some(b'0') => i + 1,
+        Some(b'1'..=b'9') => digits(s, i)?,
+        _ => return None,
+    };
+    if s.get(i) == Some(&b'.') {
+        i = digits(s, i + 1)?;
     }
     if matches!(s.get(i), Some(b'e' | b'E')) {
         i += 1;
         if matches!(s.get(i), Some(b'+' | b'-')) {
             i += 1;
         }
-        let start = i;
-        while matches!(s.get(i), Some(b'0'..=b'9')) {
-            i += 1;
-        }
-        if i == start {
-            return false;
-        }
+        i = digits(s, i)?;
     }
-    i == s.len()
+    // A number must end at a delimiter (`01`, `1.2.3` are not numbers).
+    match s.get(i) {
+        Some(b',' | b'}' | b' ' | b'\t' | b'\n' | b'\r') | None => Some(i),
+        _ => None,
+    }
 }
 
 fn skip_ws(b: &[u8], mut i: usize) -> usize {

@@ -2,7 +2,7 @@
 //! ROS 2 bags (MCAP with CDR messages) for round-trip tests.
 //!
 //! All writers are atomic (temporary file + rename) and byte-deterministic: the same log and
-//! header give the same bytes (zstd runs single-threaded; no clock is read here; the header's
+//! header give the same bytes (lz4 chunks; no clock is read here; the header's
 //! `created_utc` honours `SOURCE_DATE_EPOCH`). A log that breaks the LOG_FORMAT contract
 //! (NaN/inf, time stamps not strictly increasing) is refused, so nothing is written that
 //! pitwall would not read back.
@@ -97,10 +97,9 @@ where
     artefact::write_atomic(path, |f| {
         let mut w = mcap::WriteOptions::new()
             .profile(profile)
-            .compression(Some(mcap::Compression::Zstd))
-            // Multi-threaded zstd is not needed at these sizes, and one thread keeps the
-            // output independent of the machine.
-            .compression_threads(0)
+            // lz4 decompresses several times faster than zstd (the reading target is 2
+            // million messages/s per core); the files are about 1.3x larger.
+            .compression(Some(mcap::Compression::Lz4))
             .chunk_size(Some(CHUNK_BYTES))
             .create(BufWriter::new(f))
             .map_err(io_other)?;
