@@ -60,7 +60,7 @@ pub enum LogError {
     },
     /// A chunk's CRC does not match its content.
     #[error(
-        "{path}: the chunk at byte {offset} fails its CRC check ({message}; its messages span \
+        "{path}: the chunk at byte {offset} fails its CRC or decompression check ({message}; its messages span \
          t = {start_s:.3}..{end_s:.3} s of log time): the file is corrupt; copy it again from the \
          recorder, or pass --skip-bad-chunks to drop that chunk's messages and keep the rest"
     )]

@@ -920,7 +920,7 @@ fn lag_warnings(name: &str, sig: &Signals, d: &Derivatives, dt: f64, warnings: &
     if n < 4 * max_lag {
         return;
     }
-    let w = savgol_weights(9.min(n | 1).max(5), 2);
+    let w = savgol_weights(9, 2);
     let psi_dot = savgol_derivative(&sig.psi, dt, &w);
     let mut pairs: Vec<(&str, &str, Vec<f64>, &[f64])> =
         vec![("yaw_rate", "d(psi)/dt", sig.yaw_rate.clone(), &psi_dot)];
