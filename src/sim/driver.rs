@@ -251,6 +251,11 @@ impl SpeedProfile {
         self.interp(&self.a_m_s2, s_m)
     }
 
+    /// The knots: `(s, v, a)` (m, m/s, m/s^2).
+    pub fn knots(&self) -> impl Iterator<Item = (f64, f64, f64)> + '_ {
+        (0..self.v_m_s.len()).map(|i| (i as f64 * self.ds_m, self.v_m_s[i], self.a_m_s2[i]))
+    }
+
     /// Lap time of the profile, `integral ds / v` (s).
     pub fn lap_time_s(&self) -> f64 {
         let n = self.v_m_s.len();

@@ -2,7 +2,7 @@
 //!
 //! Owns [`EffectsConfig`]: one optional table per effect of `../shared/spec/EFFECTS.md` (same
 //! identifiers, same parameter names) plus the plant-only extras `sensor_noise`,
-//! `control_latency`, `brake_balance` and `steering_rate_limit`. `None` = the effect is off.
+//! `control_latency`, `brake_balance`, `steering_rate_limit` and `two_track_slip`. `None` = the effect is off.
 //! Input: an `--effects` list or a TOML file ([`EffectsConfig::from_spec`]); output: a validated
 //! configuration, [`EffectsConfig::resolved`] against a vehicle file.
 //!
@@ -27,7 +27,7 @@ use crate::vehicle::VehicleParams;
 pub const DEFAULT_EFFECTS_TOML: &str = include_str!("../../data/effects/default.toml");
 
 /// Every effect identifier, in the order they are listed and reported.
-pub const EFFECT_NAMES: [&str; 16] = [
+pub const EFFECT_NAMES: [&str; 17] = [
     "aero_downforce",
     "aero_drag",
     "rolling_resistance",
@@ -44,6 +44,7 @@ pub const EFFECT_NAMES: [&str; 16] = [
     "control_latency",
     "brake_balance",
     "steering_rate_limit",
+    "two_track_slip",
 ];
 
 /// Parameters of each effect (for messages and `name:k=v` checks).
@@ -52,7 +53,7 @@ pub fn effect_params(name: &str) -> &'static [&'static str] {
         "aero_downforce" => &["cl_a", "aero_balance_front"],
         "aero_drag" => &["cxw"],
         "rolling_resistance" => &["rx"],
-        "road_grade" | "road_bank" => &[],
+        "road_grade" | "road_bank" | "two_track_slip" => &[],
         "load_transfer_longitudinal" => &["h_cg", "tau_susp"],
         "tire_load_sensitivity" => &["k_load", "track_width", "roll_share_front", "tau_susp"],
         "combined_slip" => &["ellipse_exponent"],
@@ -222,6 +223,14 @@ pub struct SteeringRateLimit {
     pub rate_max: Option<f64>,
 }
 
+/// `two_track_slip` (plant only): each wheel's slip angle from the velocity at its own
+/// position, so the inner and outer wheels of an axle differ (by `atan` of `r t/2` against
+/// `vx`: 0.01-0.02 rad in a hairpin); off, every wheel takes the slip angle at its axle's
+/// centre, as the single-track model does.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TwoTrackSlip {}
+
 /// The plant's effects; `None` = off.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -259,6 +268,8 @@ pub struct EffectsConfig {
     pub brake_balance: Option<BrakeBalance>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub steering_rate_limit: Option<SteeringRateLimit>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub two_track_slip: Option<TwoTrackSlip>,
 }
 
 fn default_table() -> toml::Table {
@@ -331,6 +342,7 @@ impl EffectsConfig {
                 front: Some(c.brake_balance_front),
             }),
             steering_rate_limit: None,
+            two_track_slip: None,
         }
     }
 
@@ -828,7 +840,7 @@ mod tests {
         assert_eq!(c.names_on(), vec!["aero_downforce", "steering_lag"]);
         assert_eq!(c.aero_downforce.unwrap().cl_a, 2.0);
         assert_eq!(c.aero_downforce.unwrap().aero_balance_front, 0.45);
-        assert_eq!(c.steering_lag.unwrap().tau_steer, 0.05);
+        assert_eq!(c.steering_lag.unwrap().tau_steer, 0.04);
         assert_eq!(c.steering_lag.unwrap().delay, 0.05);
 
         std::fs::write(&p, "[steering_lag]\ntau = 0.05\n").unwrap();

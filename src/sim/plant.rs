@@ -23,7 +23,8 @@
 //! `g_y = g( sin theta sin e_psi + sin phi cos theta cos e_psi)`.
 //!
 //! Per wheel: slip angle `alpha_i = delta_i - atan((vy + r x_i) / (vx - r y_i))` (wheel-position
-//! velocities; `tire_relaxation` makes `alpha_i` a state, `alpha_i' = (alpha_ss - alpha_i) u_i /
+//! velocities with `two_track_slip`; without it `y_i = 0` here, the axle centre, as in the
+//! single-track model, while forces still act at `+-t/2`; `tire_relaxation` makes `alpha_i` a state, `alpha_i' = (alpha_ss - alpha_i) u_i /
 //! sigma`), Magic Formula lateral force with the vehicle file's `B, C, E, mu` on the wheel load
 //! ([`super::tire`]). Normal loads: `m (g cos theta cos phi + vx r tan phi)` (the bank term:
 //! a corner's acceleration has a component into a banked road) split statically by `l_r/L`,
@@ -155,6 +156,7 @@ pub struct TwoTrack {
     p_max: Option<f64>,
     brake_front: f64,
     sigma: Option<f64>,
+    two_track_slip: bool,
 }
 
 impl TwoTrack {
@@ -203,6 +205,7 @@ impl TwoTrack {
                 .brake_balance
                 .map_or(0.0, |b| b.front.unwrap_or(c.brake_balance_front)),
             sigma: e.tire_relaxation.map(|r| r.sigma).filter(|&s| s > 0.0),
+            two_track_slip: e.two_track_slip.is_some(),
         }
     }
 
@@ -243,11 +246,22 @@ impl TwoTrack {
         (x, y)
     }
 
+    /// Lateral position at which wheel `i`'s slip velocity is taken (m): its own with
+    /// `two_track_slip`, else its axle's centre.
+    #[inline]
+    fn slip_y_m(&self, i: usize) -> f64 {
+        if self.two_track_slip {
+            self.wheel_position_m(i).1
+        } else {
+            0.0
+        }
+    }
+
     /// Steady-state slip angles of the four wheels.
     pub fn steady_slip_rad(&self, x: &State, steer_rad: f64) -> [f64; 4] {
         std::array::from_fn(|i| {
-            let (xi, yi) = self.wheel_position_m(i);
-            let u = (x[sx::VX] - x[sx::R] * yi).max(1.0);
+            let (xi, _) = self.wheel_position_m(i);
+            let u = (x[sx::VX] - x[sx::R] * self.slip_y_m(i)).max(1.0);
             let w = x[sx::VY] + x[sx::R] * xi;
             let d = if i < 2 { steer_rad } else { 0.0 };
             d - (w / u).atan()
@@ -315,7 +329,7 @@ impl TwoTrack {
         for i in 0..4 {
             let axle = i / 2;
             let (xi, yi) = self.wheel_position_m(i);
-            let u = vx - r * yi;
+            let u = vx - r * self.slip_y_m(i);
             let w = vy + r * xi;
             let front = i < 2;
             let alpha_ss = if front { inp.steer_rad } else { 0.0 } - (w / u.max(1.0)).atan();
