@@ -238,7 +238,7 @@ impl TwoTrack {
     #[inline]
     pub fn wheel_position_m(&self, i: usize) -> (f64, f64) {
         let x = if i < 2 { self.lf } else { -self.lr };
-        let y = if i % 2 == 0 {
+        let y = if i.is_multiple_of(2) {
             self.half_track
         } else {
             -self.half_track

@@ -216,8 +216,8 @@ pub fn run(
     let stop = loop {
         let k = plant.steps();
         let t = plant.time_s();
-        let ctrl_due = k % n_ctrl == 0;
-        let rec_due = k % n_state == 0;
+        let ctrl_due = k.is_multiple_of(n_ctrl);
+        let rec_due = k.is_multiple_of(n_state);
         if ctrl_due || rec_due {
             let meas = plant.measure();
             if rec_due {
