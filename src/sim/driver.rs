@@ -6,21 +6,30 @@
 //! With `A` the aggressiveness (fraction of the grip limit), the lateral limit is
 //! `a_y,max = A mu g` (`mu` the smaller axle friction), the longitudinal limits `A a_x,max` and
 //! `A |a_x,min|` of the vehicle file, coupled by the friction ellipse
-//! `e(v, kappa) = sqrt(1 - (v^2 kappa / a_y,max)^2)`. Then
-//! `v_lim(s) = min(v_max, sqrt(a_y,max / |kappa|))`, a forward pass
+//! `e(v, kappa) = sqrt(1 - (v^2 kappa / a_y,max)^2)` for driving and by `e^2` for braking (braking
+//! unloads the rear axle, which then saturates first: trail braking on the full ellipse makes
+//! the car spin). Then `v_lim(s) = min(v_max, sqrt(a_y,max / |kappa|))`, a forward pass
 //! `v_{i+1}^2 = v_i^2 + 2 ds (min(A a_x,max, P/(m v)) e - (c_xw v^2 + R_x)/m)`, and a backward
-//! pass `v_i^2 = v_{i+1}^2 + 2 ds (A |a_x,min| e + (c_xw v^2 + R_x)/m)`, each twice round the
+//! pass `v_i^2 = v_{i+1}^2 + 2 ds (A |a_x,min| e^2 + (c_xw v^2 + R_x)/m)`, each twice round the
 //! closed track so the profile is periodic.
 //!
 //! # Path follower (preview on the Frenet error)
 //!
-//! Course error `chi = e_psi + atan(vy/vx)`, preview distance `d = max(d_min, T_p vx)`, lateral
+//! Course error `chi = e_psi + beta_ss` with the nominal bicycle's steady-state sideslip on the
+//! path ahead, `beta_ss = l_r kappa - m l_f vx^2 kappa / (L C_r)` (a feedforward: feeding back
+//! the measured sideslip, or the one the yaw rate implies, returned the lightly damped yaw mode
+//! into the loop and made it oscillate), preview distance `d = max(d_min, T_p vx)`, lateral
 //! error at the preview point `e_p = e_y + d sin chi`, commanded path curvature
 //! `kappa_c = kappa(s + vx T_ff) - 2 e_p / d^2` (the pure-pursuit arc through the preview point,
-//! relative to the centre line, so the car does not cut corners), and the steady-state steering
-//! of the nominal bicycle `delta = atan(L kappa_c) + K_us vx^2 kappa_c` with the understeer
-//! gradient `K_us = m/L (l_r/C_f - l_f/C_r)`, `C = B C mu F_z`. Linearised,
-//! `e'' + (2/T_p) e' + (2/T_p^2) e = 0`: damping 0.71 at every speed.
+//! relative to the centre line, so the car does not cut corners). Linearised,
+//! `e'' + (2/T_p) e' + (2/T_p^2) e = 0`: damping 0.71 at every speed. Steering: the nominal
+//! bicycle's steady-state angle plus yaw-rate feedback,
+//! `delta = atan(L kappa_c) + K_us vx^2 kappa_c + k_r (L + K_us vx^2) (kappa_c - r / vx)`, with
+//! the understeer gradient `K_us = m/L (l_r/C_f - l_f/C_r)`, `C = B C mu F_z`. The yaw term damps
+//! the yaw mode and holds the car when hard braking makes it oversteer (the nominal car is
+//! nearly neutral, `K_us = 3.9e-4 rad s^2/m`, and unstable above about 30 m/s when braking at
+//! 1 g with the real car's load transfer). `k_r = 2`: the loop delay (20 Hz hold, latency,
+//! steering lag, about 0.1 s) leaves a window of roughly 1.5-3 in which every track is lapped.
 //!
 //! Speed: `a_x = a_ref(s') + (c_xw vx^2 + R_x)/m + k_v (v_ref(s') - vx)` at `s' = s + vx T_v`,
 //! limited by the same friction ellipse as the profile.
