@@ -18,7 +18,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use pitwall::gp::{GpConfig, GpModel, GpNames, Solver};
+use pitwall::gp::{GpConfig, GpModel, GpNames, Hyperparameters, Solver};
 use pitwall::report::table;
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
@@ -212,12 +212,23 @@ fn cholesky_rate(n: usize, reps: usize) -> Value {
     json!({"n": n, "seconds": best, "gflops": flops / best / 1e9})
 }
 
+/// Hyperparameters handed over by the parent (from the section fitted on the same file), or
+/// fitted here.
+fn hyper_for(train: &Data) -> Vec<Hyperparameters> {
+    if let Ok(text) = std::env::var("PITWALL_BENCH_HYPER") {
+        if let Ok(h) = serde_json::from_str::<Vec<Hyperparameters>>(&text) {
+            return h;
+        }
+    }
+    let (auto, _) = GpModel::fit(&train.x, &train.y, &names(), &GpConfig::default()).expect("fit");
+    (0..2).map(|o| auto.hyperparameters(o)).collect()
+}
+
 fn dense10000(dir: &Path) -> Value {
     let train = read(&dir.join("train_n10000.csv"), false);
     let test = read(&dir.join("test_n2000.csv"), true);
-    // Hyperparameters from the default fit, then both posteriors with them.
-    let (auto, _) = GpModel::fit(&train.x, &train.y, &names(), &GpConfig::default()).expect("fit");
-    let hyper: Vec<_> = (0..2).map(|o| auto.hyperparameters(o)).collect();
+    // Hyperparameters of the default fit, then both posteriors with them.
+    let hyper = hyper_for(&train);
     let dense_cfg = GpConfig {
         solver: Solver::Cholesky,
         keep_dense_factor: true,
@@ -282,8 +293,8 @@ fn mean_agreement(a: &[f64], b: &[f64]) -> Vec<f64> {
 fn cg20000(dir: &Path) -> Value {
     let train = read(&dir.join("train_n20000.csv"), false);
     let test = read(&dir.join("test_n2000.csv"), true);
-    let (auto, _) = GpModel::fit(&train.x, &train.y, &names(), &GpConfig::default()).expect("fit");
-    let hyper: Vec<_> = (0..2).map(|o| auto.hyperparameters(o)).collect();
+    let hyper = hyper_for(&train);
+    let (auto, _) = GpModel::condition(&train.x, &train.y, &names(), &hyper, &GpConfig::default()).expect("cg");
     let dense_cfg = GpConfig {
         solver: Solver::Cholesky,
         ..GpConfig::default()
@@ -415,11 +426,16 @@ fn run_section(name: &str, dir: &Path) -> Value {
     }
 }
 
-/// Runs a section in a child process (own peak memory), returning its JSON.
-fn child(name: &str) -> Value {
+/// Runs a section in a child process (own peak memory), returning its JSON; `hyper` hands
+/// over hyperparameters fitted by an earlier section.
+fn child(name: &str, hyper: Option<&Value>) -> Value {
     eprintln!("-- section {name} ...");
     let t = Instant::now();
-    let out = std::process::Command::new(std::env::current_exe().expect("own path"))
+    let mut cmd = std::process::Command::new(std::env::current_exe().expect("own path"));
+    if let Some(h) = hyper {
+        cmd.env("PITWALL_BENCH_HYPER", h.to_string());
+    }
+    let out = cmd
         .arg(format!("child={name}"))
         .stderr(std::process::Stdio::inherit())
         .output()
@@ -496,7 +512,14 @@ fn main() {
     );
     let mut res = serde_json::Map::new();
     for s in &sections {
-        res.insert(s.to_string(), child(s));
+        let from = match *s {
+            "dense10000" => res.get("n10000"),
+            "cg20000" => res.get("n20000"),
+            _ => None,
+        };
+        let hyper = from.map(|r| Value::Array(r["hyper"].as_array().unwrap().iter().map(|h| h["hyperparameters"].clone()).collect()));
+        let v = child(s, hyper.as_ref());
+        res.insert(s.to_string(), v);
     }
     let load_end = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
 

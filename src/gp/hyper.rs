@@ -13,12 +13,18 @@
 //! ($2n^3/3$), then one pass over the lower triangle that recomputes $K_f$ and $D_d$ on the
 //! fly, so no $(n, n, d+2)$ tensor is formed (memory $2 \cdot 8 n^2$ bytes).
 //!
-//! **Search.** L-BFGS (argmin, More–Thuente line search) on $-\log p / n$. The exact
-//! gradient costs $O(n^3)$, so restarts run on a small seeded subset and only the best is
-//! polished on larger nested subsets up to `max_hyper` points:
-//! `screen_n` (all restarts, in parallel, one core each) → $\sqrt{\text{screen\_n} \cdot
-//! n_h}$ (if $n_h > 4\,$screen_n) → $n_h$, each stage warm-started from the previous optimum.
-//! The subsets are prefixes of one seeded permutation, so they are nested and reproducible.
+//! **Search.** The exact gradient costs $O(n^3)$, so the search runs on nested seeded
+//! subsets (prefixes of one permutation, hence reproducible):
+//! 1. `screen_n` points: L-BFGS (argmin, More–Thuente line search) on $-\log p / n$ from the
+//!    default and `restarts` random starts, in parallel, one core each; the best wins, and the
+//!    Hessian of $-\log p/n$ there is taken by central differences of the gradient
+//!    ($2(d+2)$ cheap evaluations).
+//! 2. $\sqrt{\text{screen\_n} \cdot n_h}$ points (when $n_h > 4\,$screen_n), then all $n_h$
+//!    points: a damped quasi-Newton iteration from the previous optimum, started with that
+//!    Hessian and updated by BFGS, with Armijo backtracking. The per-point curvature hardly
+//!    changes between nested subsets, so a stage usually needs 2–4 evaluations; L-BFGS,
+//!    which starts without curvature, took 12–20 at $n_h = 4000$ (3 s each on this
+//!    machine). If the iteration stalls, L-BFGS takes over from its best point.
 //!
 //! ## Reference
 //! C. E. Rasmussen, C. K. I. Williams, *Gaussian Processes for Machine Learning*, MIT Press
@@ -356,6 +362,178 @@ fn run_lbfgs(
     }
 }
 
+/// Hessian of $-\log p / n$ at `theta` by central differences of the analytic gradient
+/// (step 1e-4 in log coordinates: truncation ~1e-8, rounding ~1e-12/1e-4), symmetrised.
+/// `None` if an evaluation fails.
+fn fd_hessian(x: &Points, y: &[f64], theta: &[f64], config: &GpConfig) -> Option<Vec<f64>> {
+    let p = theta.len();
+    let h = 1e-4;
+    let n = y.len() as f64;
+    let grads: Vec<Option<Vec<f64>>> = (0..2 * p)
+        .into_par_iter()
+        .map(|j| {
+            let mut t = theta.to_vec();
+            t[j / 2] += if j % 2 == 0 { h } else { -h };
+            lml_and_grad(x, y, &t, config.noise_var_min, &config.jitter, Par::Seq)
+                .ok()
+                .map(|v| v.grad.iter().map(|g| -g / n).collect())
+        })
+        .collect();
+    let mut hess = vec![0.0; p * p];
+    for k in 0..p {
+        let (gp, gm) = (grads[2 * k].as_ref()?, grads[2 * k + 1].as_ref()?);
+        for i in 0..p {
+            hess[i * p + k] = (gp[i] - gm[i]) / (2.0 * h);
+        }
+    }
+    for i in 0..p {
+        for k in 0..i {
+            let a = 0.5 * (hess[i * p + k] + hess[k * p + i]);
+            hess[i * p + k] = a;
+            hess[k * p + i] = a;
+        }
+    }
+    Some(hess)
+}
+
+/// Solves `H x = b` for a small symmetric `H` (row-major), shifting it by a multiple of the
+/// identity until it is positive definite (Levenberg), so that `-x` is a descent direction.
+fn solve_shifted(h: &[f64], b: &[f64]) -> Vec<f64> {
+    let p = b.len();
+    let scale = (0..p).map(|i| h[i * p + i].abs()).fold(0.0, f64::max).max(1e-12);
+    let mut shift = 0.0;
+    loop {
+        let mut a: Vec<f64> = h.to_vec();
+        for i in 0..p {
+            a[i * p + i] += shift;
+        }
+        // Row-major symmetric = column-major symmetric.
+        if super::posterior::cholesky_in_place(&mut a, p, Par::Seq) {
+            let mut x = b.to_vec();
+            super::posterior::solve_llt_in_place(&a, p, &mut x, Par::Seq);
+            return x;
+        }
+        shift = if shift == 0.0 { 1e-6 * scale } else { shift * 10.0 };
+    }
+}
+
+struct NewtonRun {
+    outcome: RunOutcome,
+    /// Whether it stopped on a convergence test (not on a failed line search or the limit).
+    converged: bool,
+}
+
+/// Damped quasi-Newton polish: steps $-H^{-1} g$ with Armijo backtracking, $H$ started from
+/// the screening subset's finite-difference Hessian and updated by BFGS. Each iteration costs
+/// one evaluation when the full step is accepted, which is what makes the expensive last
+/// stage cheap: the per-point curvature barely changes between nested subsets, so 2-4
+/// evaluations usually suffice where L-BFGS, starting without curvature, needs 12-20.
+fn newton_polish(
+    x: &Points,
+    y: &[f64],
+    theta0: &[f64],
+    hess0: &[f64],
+    config: &GpConfig,
+    par: Par,
+) -> (NewtonRun, Vec<f64>) {
+    let track = Mutex::new(Track::default());
+    let problem = LmlProblem {
+        x,
+        y,
+        noise_var_min: config.noise_var_min,
+        jitter: config.jitter,
+        par,
+        track: &track,
+    };
+    let p = theta0.len();
+    let mut h = hess0.to_vec();
+    let mut theta = theta0.to_vec();
+    let mut iterations = 0u64;
+    let mut converged = false;
+    let status;
+    match problem.eval(&theta) {
+        Err(e) => status = format!("newton: first evaluation failed: {e}"),
+        Ok((mut c, mut g)) => loop {
+            if dot(&g, &g).sqrt() < config.tol_grad {
+                status = "newton: gradient below tolerance".to_string();
+                converged = true;
+                break;
+            }
+            if iterations >= config.max_iters_polish {
+                status = "newton: iteration limit".to_string();
+                break;
+            }
+            let step: Vec<f64> = solve_shifted(&h, &g).iter().map(|v| -v).collect();
+            let decrement = -dot(&g, &step);
+            if 0.5 * decrement < config.tol_cost {
+                status = "newton: decrement below tolerance".to_string();
+                converged = true;
+                break;
+            }
+            let mut t = 1.0;
+            let mut accepted = None;
+            for _ in 0..8 {
+                let trial: Vec<f64> = theta.iter().zip(&step).map(|(a, s)| a + t * s).collect();
+                if let Ok((c2, g2)) = problem.eval(&trial) {
+                    if c2 <= c - 1e-4 * t * decrement {
+                        accepted = Some((trial, c2, g2));
+                        break;
+                    }
+                }
+                t *= 0.5;
+            }
+            let Some((trial, c2, g2)) = accepted else {
+                status = "newton: line search failed".to_string();
+                break;
+            };
+            // BFGS update with s = step taken, v = change of gradient.
+            let s_: Vec<f64> = trial.iter().zip(&theta).map(|(a, b)| a - b).collect();
+            let v: Vec<f64> = g2.iter().zip(&g).map(|(a, b)| a - b).collect();
+            let sv = dot(&s_, &v);
+            let hs: Vec<f64> = (0..p).map(|i| (0..p).map(|k| h[i * p + k] * s_[k]).sum()).collect();
+            let shs = dot(&s_, &hs);
+            if sv > 1e-12 * dot(&s_, &s_).sqrt() * dot(&v, &v).sqrt() && shs > 0.0 {
+                for i in 0..p {
+                    for k in 0..p {
+                        h[i * p + k] += v[i] * v[k] / sv - hs[i] * hs[k] / shs;
+                    }
+                }
+            }
+            iterations += 1;
+            let small = s_.iter().all(|d| d.abs() < 1e-6);
+            theta = trial;
+            c = c2;
+            g = g2;
+            if small {
+                status = "newton: step below tolerance".to_string();
+                converged = true;
+                break;
+            }
+        },
+    }
+    let t = track.into_inner().expect("not poisoned");
+    let noise_min = config.noise_var_min;
+    let (best, lml, grad_norm) = match t.best {
+        Some((th, l, g)) => (Some(th), Some(l), dot(&g, &g).sqrt()),
+        None => (None, None, f64::NAN),
+    };
+    let outcome = RunOutcome {
+        report: StartReport {
+            initial: Hyperparameters::from_theta(theta0, noise_min),
+            result: Hyperparameters::from_theta(best.as_deref().unwrap_or(theta0), noise_min),
+            log_marginal_likelihood: lml,
+            grad_norm,
+            iterations,
+            evaluations: t.evals,
+            status,
+        },
+        theta: best,
+        max_jitter: t.max_jitter,
+        error: t.last_error,
+    };
+    (NewtonRun { outcome, converged }, h)
+}
+
 /// Default and random initial points (standardised units): unit length scales, unit signal,
 /// noise 0.3; restarts log-uniform in length scale [0.3, 5], signal [0.5, 2], noise
 /// [0.03, 0.7].
@@ -416,6 +594,8 @@ pub(crate) fn fit(
     let mut best: Option<(Vec<f64>, f64)> = None;
     let mut evaluations = 0;
     let mut max_jitter: f64 = 0.0;
+    // Curvature of the per-point cost, from the screening subset, refined by BFGS updates.
+    let mut hessian: Option<Vec<f64>> = None;
     for (k, &m) in sizes.iter().enumerate() {
         let ts = Instant::now();
         let idx = &order[..m];
@@ -433,14 +613,24 @@ pub(crate) fn fit(
                 .as_ref()
                 .map(|b| b.0.clone())
                 .expect("stage 0 produced a best point");
-            vec![run_lbfgs(
-                &xk,
-                &yk,
-                &from,
-                config,
-                config.max_iters_polish,
-                Par::rayon(0),
-            )]
+            let par = Par::rayon(0);
+            let newton = hessian.as_ref().map(|h| newton_polish(&xk, &yk, &from, h, config, par));
+            match newton {
+                Some((run, h)) if run.converged => {
+                    hessian = Some(h);
+                    vec![run.outcome]
+                }
+                // No usable curvature, or the Newton iteration stalled: L-BFGS from its best.
+                other => {
+                    let start = other
+                        .as_ref()
+                        .and_then(|(r, _)| r.outcome.theta.clone())
+                        .unwrap_or(from);
+                    let mut runs: Vec<RunOutcome> = other.map(|(r, _)| r.outcome).into_iter().collect();
+                    runs.push(run_lbfgs(&xk, &yk, &start, config, config.max_iters_polish, par));
+                    runs
+                }
+            }
         };
         let mut stage_best: Option<(Vec<f64>, f64)> = None;
         let mut last_error = None;
@@ -460,6 +650,12 @@ pub(crate) fn fit(
             seconds: ts.elapsed().as_secs_f64(),
             starts: runs.into_iter().map(|r| r.report).collect(),
         });
+        if k == 0 && sizes.len() > 1 {
+            if let Some(b) = &stage_best {
+                hessian = fd_hessian(&xk, &yk, &b.0, config);
+                evaluations += 2 * b.0.len();
+            }
+        }
         match stage_best {
             Some(b) => best = Some(b),
             None => {

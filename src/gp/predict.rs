@@ -119,24 +119,27 @@ fn dot4_impl<const FMA: bool>(h: &[f64], m: usize, k: &[f64]) -> [f64; 4] {
     let (h0, rest) = h.split_at(m);
     let (h1, rest) = rest.split_at(m);
     let (h2, h3) = rest.split_at(m);
-    let h3 = &h3[..m];
-    let k = &k[..m];
+    let (h3, k) = (&h3[..m], &k[..m]);
     let mut acc = [[0.0f64; 8]; 4];
-    let full = m / 8 * 8;
-    for c in (0..full).step_by(8) {
+    // chunks_exact lets LLVM drop the bounds checks and keep the 4 x 8 lanes in registers.
+    let it = h0
+        .chunks_exact(8)
+        .zip(h1.chunks_exact(8))
+        .zip(h2.chunks_exact(8).zip(h3.chunks_exact(8)))
+        .zip(k.chunks_exact(8));
+    for (((a0, a1), (a2, a3)), kc) in it {
         for l in 0..8 {
-            let kv = k[c + l];
-            acc[0][l] = ma(h0[c + l], kv, acc[0][l]);
-            acc[1][l] = ma(h1[c + l], kv, acc[1][l]);
-            acc[2][l] = ma(h2[c + l], kv, acc[2][l]);
-            acc[3][l] = ma(h3[c + l], kv, acc[3][l]);
+            acc[0][l] = ma(a0[l], kc[l], acc[0][l]);
+            acc[1][l] = ma(a1[l], kc[l], acc[1][l]);
+            acc[2][l] = ma(a2[l], kc[l], acc[2][l]);
+            acc[3][l] = ma(a3[l], kc[l], acc[3][l]);
         }
     }
     let mut out = [0.0; 4];
     for (o, a) in out.iter_mut().zip(&acc) {
-        *o = a.iter().sum();
+        *o = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
     }
-    for j in full..m {
+    for j in m / 8 * 8..m {
         out[0] = ma(h0[j], k[j], out[0]);
         out[1] = ma(h1[j], k[j], out[1]);
         out[2] = ma(h2[j], k[j], out[2]);
@@ -150,14 +153,13 @@ fn dot1_impl<const FMA: bool>(h: &[f64], m: usize, k: &[f64]) -> f64 {
     let ma = |a: f64, b: f64, c: f64| if FMA { a.mul_add(b, c) } else { a * b + c };
     let (h, k) = (&h[..m], &k[..m]);
     let mut acc = [0.0f64; 8];
-    let full = m / 8 * 8;
-    for c in (0..full).step_by(8) {
+    for (a, b) in h.chunks_exact(8).zip(k.chunks_exact(8)) {
         for l in 0..8 {
-            acc[l] = ma(h[c + l], k[c + l], acc[l]);
+            acc[l] = ma(a[l], b[l], acc[l]);
         }
     }
-    let mut s: f64 = acc.iter().sum();
-    for j in full..m {
+    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
+    for j in m / 8 * 8..m {
         s = ma(h[j], k[j], s);
     }
     s
