@@ -21,12 +21,15 @@ struct Cli {
 enum Command {
     /// Print version and build information.
     Info(cli::info::Args),
+    /// Plan a lap: curvature-optimal line or time-optimal trajectory.
+    Plan(cli::plan::Args),
 }
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info(a) => cli::info::run(a),
+        Command::Plan(a) => cli::plan::run(a),
     };
     cli::finish(result)
 }

@@ -1,6 +1,7 @@
 //! Subcommand glue: one file per subcommand, each with `Args` and `run`.
 
 pub mod info;
+pub mod plan;
 
 use std::process::ExitCode;
 

@@ -1,0 +1,825 @@
+//! A trust-region Sl1QP solver for sparse, stage-structured NLPs
+//! `min f(w)  s.t.  c_E(w) = 0,  c_I(w) <= 0,  lower <= w <= upper`.
+//!
+//! ## Method
+//! Each iteration solves the convex elastic QP (Fletcher's Sl1QP)
+//!
+//! ```text
+//! min_{d,p,q,t}  g^T d + 1/2 d^T H d + rho (1^T p + 1^T q + 1^T t)
+//! s.t.  c_E + J_E d = p - q,   c_I + J_I d <= t,   p, q, t >= 0,
+//!       max(lower - w, -Delta) <= d <= min(upper - w, Delta)
+//! ```
+//!
+//! with Clarabel (sparse interior point, CSC input; the problem's Hessian and Jacobians are
+//! never dense). The slacks make the QP feasible for every trust radius `Delta`, even from an
+//! infeasible start. `H` is the exact Hessian of the Lagrangian `f + lambda^T c_E + mu^T c_I`
+//! (num-dual, per stage), made positive definite block by block: each small symmetric block is
+//! eigen-decomposed and its eigenvalues are raised to a floor ([`Convexification::Clip`]) or
+//! replaced by their magnitude ([`Convexification::Mirror`]); a sum of positive semidefinite
+//! blocks is positive semidefinite, so the QP is convex and its sparsity is that of the
+//! problem. The step is judged by the l1 merit `phi = f + rho (|c_E|_1 + |max(c_I, 0)|_1)`:
+//! `ratio = (phi(w) - phi(w + d)) / (m(0) - m(d))` with `m` the QP's model of `phi`; the step
+//! is accepted for `ratio >= 0.05`, and `Delta` (an l_inf box in the scaled variables) shrinks
+//! below `ratio = 0.25` and grows above 0.75. After a rejected step a second-order correction
+//! (the same QP with the constraint values at the trial point) is tried once, against the
+//! Maratos effect. `rho` never falls and rises to 1.5 times the largest QP multiplier, so it
+//! ends above `|lambda|_inf`, where the l1 penalty is exact.
+//!
+//! ## Convergence test
+//! At an accepted point with the QP's multipliers, the KKT residual: primal infeasibility
+//! `max(|c_E|_inf, |max(c_I, 0)|_inf) <= tol_feasibility`, stationarity
+//! `|grad f + J_E^T lambda + J_I^T mu|_inf <= tol_stationarity` over the variables not held
+//! by an active bound (at a bound only the component pushing outwards is allowed), and
+//! complementarity `max |mu_i c_I,i| <= tol_complementarity`; `mu >= 0` holds by construction.
+//! All in the problem's scaled units.
+//!
+//! ## Guarantees
+//! For a trust-region Sl1QP with a bounded, positive semidefinite `H` and a penalty that stays
+//! bounded, every limit point of the iterates is a KKT point of the NLP or a stationary point of
+//! the l1 infeasibility (Fletcher 1987, ch. 14; Nocedal & Wright 2006, sec. 18.5, Yuan 1995).
+//! Convergence is locally fast (superlinear with the second-order correction) when the exact
+//! Hessian blocks are positive definite near the solution; where the convexification alters a
+//! block it becomes linear. Neither a global minimum nor feasibility of a nonconvex problem can
+//! be promised: the result carries its status and its residuals, and the best point found.
+//!
+//! ## Requirements
+//! The problem supplies values, sparse Jacobians (triplets) and Hessian blocks of the
+//! Lagrangian on small index sets; variables should be scaled to O(1).
+//!
+//! ## Reference
+//! R. Fletcher, *Practical Methods of Optimization*, 2nd ed., Wiley 1987 (Sl1QP);
+//! J. Nocedal, S. Wright, *Numerical Optimization*, 2nd ed., Springer 2006, ch. 18;
+//! R. Verschueren et al., "Sparsity preserving discretization and convexification", 2017
+//! (block-wise Hessian regularisation in optimal control).
+
+use std::time::Instant;
+
+use clarabel::algebra::CscMatrix;
+use clarabel::solver::{
+    DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus, ZeroConeT,
+};
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+use super::PlanError;
+
+/// Objective and constraint values at one point.
+#[derive(Debug, Clone)]
+pub struct Values {
+    /// Objective.
+    pub f: f64,
+    /// Equality constraints (want 0).
+    pub c_eq: Vec<f64>,
+    /// Inequality constraints (want <= 0).
+    pub c_in: Vec<f64>,
+}
+
+/// First derivatives at one point.
+#[derive(Debug, Clone, Default)]
+pub struct Jacobians {
+    /// Gradient of the objective.
+    pub grad: Vec<f64>,
+    /// `d c_E / d w` as `(row, column, value)` (repeats are summed).
+    pub eq: Vec<(usize, usize, f64)>,
+    /// `d c_I / d w` as triplets.
+    pub ineq: Vec<(usize, usize, f64)>,
+}
+
+impl Jacobians {
+    /// Empty, with room for the given numbers of triplets.
+    pub fn with_capacity(eq: usize, ineq: usize) -> Self {
+        Self {
+            grad: Vec::new(),
+            eq: Vec::with_capacity(eq),
+            ineq: Vec::with_capacity(ineq),
+        }
+    }
+}
+
+/// A dense symmetric block of the Lagrangian Hessian on a few variables.
+#[derive(Debug, Clone)]
+pub struct HessianBlock {
+    /// Variable indices of the block's rows and columns.
+    pub vars: Vec<usize>,
+    /// The block (symmetric).
+    pub matrix: DMatrix<f64>,
+    /// Known positive semidefinite (no eigen-decomposition needed).
+    pub convex: bool,
+}
+
+/// A stage-structured NLP.
+pub trait Nlp {
+    /// Number of variables.
+    fn n(&self) -> usize;
+    /// Number of equality constraints.
+    fn m_eq(&self) -> usize;
+    /// Number of inequality constraints.
+    fn m_in(&self) -> usize;
+    /// Lower variable bounds.
+    fn lower(&self) -> &[f64];
+    /// Upper variable bounds.
+    fn upper(&self) -> &[f64];
+    /// Values only.
+    fn values(&self, w: &[f64]) -> Values;
+    /// Values and first derivatives.
+    fn jacobians(&self, w: &[f64]) -> (Values, Jacobians);
+    /// Hessian of the Lagrangian `f + lam^T c_E + mu^T c_I` as a sum of blocks.
+    fn hessian_blocks(&self, w: &[f64], lam_eq: &[f64], mu_in: &[f64]) -> Vec<HessianBlock>;
+}
+
+/// How indefinite Hessian blocks are made positive definite.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Convexification {
+    /// Eigenvalues below the floor are raised to it (projection onto the PSD cone).
+    Clip,
+    /// Eigenvalues are replaced by their magnitude (at least the floor).
+    Mirror,
+}
+
+/// Settings of the SQP solver.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SqpSettings {
+    /// Most iterations (QP solves that produce a trial step).
+    pub max_iterations: usize,
+    /// Primal infeasibility tolerance (scaled units).
+    pub tol_feasibility: f64,
+    /// Stationarity tolerance (objective units per scaled variable).
+    pub tol_stationarity: f64,
+    /// Complementarity tolerance.
+    pub tol_complementarity: f64,
+    /// Initial trust radius (scaled l_inf).
+    pub trust_radius_init: f64,
+    /// Largest trust radius.
+    pub trust_radius_max: f64,
+    /// The solve stalls when the trust radius falls below this.
+    pub trust_radius_min: f64,
+    /// Initial l1 penalty.
+    pub penalty_init: f64,
+    /// Smallest eigenvalue of a convexified Hessian block.
+    pub eigenvalue_floor: f64,
+    /// Block convexification.
+    pub convexification: Convexification,
+}
+
+impl Default for SqpSettings {
+    fn default() -> Self {
+        Self {
+            max_iterations: 150,
+            tol_feasibility: 1e-6,
+            tol_stationarity: 1e-6,
+            tol_complementarity: 1e-6,
+            trust_radius_init: 1.0,
+            trust_radius_max: 10.0,
+            trust_radius_min: 1e-9,
+            penalty_init: 1.0,
+            eigenvalue_floor: 1e-8,
+            convexification: Convexification::Clip,
+        }
+    }
+}
+
+/// How a solve ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SolveStatus {
+    /// The KKT residual is within the tolerances.
+    Converged,
+    /// The requested number of steps was taken (`--steps`); not converged.
+    StepLimit,
+    /// `max_iterations` reached.
+    MaxIterations,
+    /// The trust region collapsed without meeting the tolerances.
+    Stalled,
+    /// The QP solver failed repeatedly.
+    QpFailed,
+    /// No NLP was solved (curvature-optimal plans).
+    NotSolved,
+}
+
+impl SolveStatus {
+    /// Whether the solve converged.
+    pub fn converged(self) -> bool {
+        self == SolveStatus::Converged
+    }
+}
+
+/// One line of the iteration log.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct IterationLog {
+    /// Iteration (1-based).
+    pub iteration: usize,
+    /// Objective at the current point (after the step if accepted).
+    pub objective: f64,
+    /// Primal infeasibility at the current point.
+    pub violation: f64,
+    /// Stationarity residual (NaN before the first accepted step).
+    pub stationarity: f64,
+    /// Complementarity residual.
+    pub complementarity: f64,
+    /// Trust radius used for this step.
+    pub trust_radius: f64,
+    /// Penalty used for this step.
+    pub penalty: f64,
+    /// Actual over predicted merit reduction.
+    pub ratio: f64,
+    /// Step length (scaled l_inf).
+    pub step: f64,
+    /// Whether the step was taken.
+    pub accepted: bool,
+    /// Whether a second-order correction was used.
+    pub soc: bool,
+    /// Clarabel iterations in this iteration.
+    pub qp_iterations: u32,
+    /// Seconds in Clarabel in this iteration.
+    pub qp_seconds: f64,
+}
+
+/// The outcome of a solve.
+#[derive(Debug, Clone)]
+pub struct SqpResult {
+    /// The returned point (the last iterate, or the best one when not converged).
+    pub w: Vec<f64>,
+    /// Equality multipliers.
+    pub lam_eq: Vec<f64>,
+    /// Inequality multipliers.
+    pub mu_in: Vec<f64>,
+    /// How it ended.
+    pub status: SolveStatus,
+    /// Iterations taken.
+    pub iterations: usize,
+    /// Objective at `w`.
+    pub objective: f64,
+    /// Primal infeasibility at `w`.
+    pub violation: f64,
+    /// Stationarity residual at `w` (NaN when never evaluated).
+    pub stationarity: f64,
+    /// Complementarity residual at `w`.
+    pub complementarity: f64,
+    /// The iteration log.
+    pub log: Vec<IterationLog>,
+    /// Wall time (s).
+    pub seconds: f64,
+    /// Seconds in Clarabel.
+    pub qp_seconds: f64,
+}
+
+/// Largest constraint violation.
+pub fn violation(v: &Values) -> f64 {
+    let e = v.c_eq.iter().fold(0.0f64, |m, c| m.max(c.abs()));
+    v.c_in.iter().fold(e, |m, c| m.max(*c))
+}
+
+fn l1_infeasibility(c_eq: &[f64], c_in: &[f64]) -> f64 {
+    c_eq.iter().map(|c| c.abs()).sum::<f64>() + c_in.iter().map(|c| c.max(0.0)).sum::<f64>()
+}
+
+/// Triplets times a vector, into `out` (length = rows).
+fn spmv(t: &[(usize, usize, f64)], x: &[f64], out: &mut [f64]) {
+    for &(r, c, v) in t {
+        out[r] += v * x[c];
+    }
+}
+
+/// Transposed triplets times a vector, added into `out` (length = columns).
+fn spmv_t(t: &[(usize, usize, f64)], y: &[f64], out: &mut [f64]) {
+    for &(r, c, v) in t {
+        out[c] += v * y[r];
+    }
+}
+
+/// The convexified Hessian as upper-triangle triplets.
+fn convexify(blocks: &[HessianBlock], s: &SqpSettings) -> Vec<(usize, usize, f64)> {
+    let mut out = Vec::new();
+    for b in blocks {
+        let m = if b.convex {
+            b.matrix.clone()
+        } else {
+            let sym = (&b.matrix + b.matrix.transpose()) * 0.5;
+            if !sym.iter().all(|v| v.is_finite()) {
+                // A non-finite block (should not happen inside the bounds): drop its
+                // curvature, the trust region still bounds the step.
+                DMatrix::from_diagonal_element(sym.nrows(), sym.ncols(), s.eigenvalue_floor)
+            } else {
+                let eig = sym.symmetric_eigen();
+                let vals = eig.eigenvalues.map(|l| match s.convexification {
+                    Convexification::Clip => l.max(s.eigenvalue_floor),
+                    Convexification::Mirror => l.abs().max(s.eigenvalue_floor),
+                });
+                &eig.eigenvectors * DMatrix::from_diagonal(&vals) * eig.eigenvectors.transpose()
+            }
+        };
+        for (a, &ra) in b.vars.iter().enumerate() {
+            for (c, &rc) in b.vars.iter().enumerate() {
+                if ra <= rc && m[(a, c)] != 0.0 {
+                    out.push((ra, rc, m[(a, c)]));
+                }
+            }
+        }
+    }
+    out
+}
+
+/// `d^T H d` for upper-triangle triplets.
+fn quad_form(h: &[(usize, usize, f64)], d: &[f64]) -> f64 {
+    h.iter()
+        .map(|&(r, c, v)| if r == c { v * d[r] * d[r] } else { 2.0 * v * d[r] * d[c] })
+        .sum()
+}
+
+struct QpOut {
+    d: Vec<f64>,
+    lam_eq: Vec<f64>,
+    mu_in: Vec<f64>,
+    iterations: u32,
+    seconds: f64,
+}
+
+/// Solves the elastic QP; `None` when Clarabel does not return a usable solution.
+#[allow(clippy::too_many_arguments)]
+fn solve_qp(
+    n: usize,
+    h: &[(usize, usize, f64)],
+    jac: &Jacobians,
+    c_eq: &[f64],
+    c_in: &[f64],
+    w: &[f64],
+    lower: &[f64],
+    upper: &[f64],
+    delta: f64,
+    rho: f64,
+) -> Result<Option<QpOut>, PlanError> {
+    let (me, mi) = (c_eq.len(), c_in.len());
+    let nq = n + 2 * me + mi;
+    let (op, oq, ot) = (n, n + me, n + 2 * me);
+    let (mut pi, mut pj, mut pv) = (Vec::with_capacity(h.len()), Vec::new(), Vec::new());
+    pj.reserve(h.len());
+    pv.reserve(h.len());
+    for &(r, c, v) in h {
+        pi.push(r);
+        pj.push(c);
+        pv.push(v);
+    }
+    let p = CscMatrix::new_from_triplets(nq, nq, pi, pj, pv);
+    let mut q = vec![rho; nq];
+    q[..n].copy_from_slice(&jac.grad);
+
+    let rows = me + mi + (2 * me + mi) + 2 * n;
+    let cap = jac.eq.len() + jac.ineq.len() + 3 * me + 2 * mi + 2 * n;
+    let (mut ai, mut aj, mut av) = (
+        Vec::with_capacity(cap),
+        Vec::with_capacity(cap),
+        Vec::with_capacity(cap),
+    );
+    let mut b = Vec::with_capacity(rows);
+    for &(r, c, v) in &jac.eq {
+        ai.push(r);
+        aj.push(c);
+        av.push(v);
+    }
+    for r in 0..me {
+        ai.extend([r, r]);
+        aj.extend([op + r, oq + r]);
+        av.extend([-1.0, 1.0]);
+        b.push(-c_eq[r]);
+    }
+    for &(r, c, v) in &jac.ineq {
+        ai.push(me + r);
+        aj.push(c);
+        av.push(v);
+    }
+    for r in 0..mi {
+        ai.push(me + r);
+        aj.push(ot + r);
+        av.push(-1.0);
+        b.push(-c_in[r]);
+    }
+    let mut row = me + mi;
+    for v in n..nq {
+        ai.push(row);
+        aj.push(v);
+        av.push(-1.0);
+        b.push(0.0);
+        row += 1;
+    }
+    for i in 0..n {
+        ai.push(row);
+        aj.push(i);
+        av.push(1.0);
+        b.push((upper[i] - w[i]).min(delta).max(0.0));
+        row += 1;
+        ai.push(row);
+        aj.push(i);
+        av.push(-1.0);
+        b.push((w[i] - lower[i]).min(delta).max(0.0));
+        row += 1;
+    }
+    let a = CscMatrix::new_from_triplets(rows, nq, ai, aj, av);
+    let cones = [ZeroConeT(me), NonnegativeConeT(rows - me)];
+    let settings = DefaultSettingsBuilder::default()
+        .verbose(false)
+        .max_iter(200)
+        .build()
+        .map_err(|e| PlanError::Qp(format!("{e:?}")))?;
+    let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
+        .map_err(|e| PlanError::Qp(format!("{e:?}")))?;
+    solver.solve();
+    let sol = &solver.solution;
+    match sol.status {
+        SolverStatus::Solved | SolverStatus::AlmostSolved => {}
+        _ => return Ok(None),
+    }
+    if !sol.x.iter().all(|v| v.is_finite()) {
+        return Ok(None);
+    }
+    Ok(Some(QpOut {
+        d: sol.x[..n].to_vec(),
+        lam_eq: sol.z[..me].to_vec(),
+        mu_in: sol.z[me..me + mi].iter().map(|v| v.max(0.0)).collect(),
+        iterations: sol.iterations,
+        seconds: sol.solve_time,
+    }))
+}
+
+/// KKT residuals `(stationarity, complementarity)` at `w` with multipliers.
+fn kkt(
+    nlp: &impl Nlp,
+    w: &[f64],
+    vals: &Values,
+    jac: &Jacobians,
+    lam: &[f64],
+    mu: &[f64],
+) -> (f64, f64) {
+    let n = nlp.n();
+    let mut gl = jac.grad.clone();
+    spmv_t(&jac.eq, lam, &mut gl);
+    spmv_t(&jac.ineq, mu, &mut gl);
+    let (lo, hi) = (nlp.lower(), nlp.upper());
+    let mut stat = 0.0f64;
+    for i in 0..n {
+        // Active bound: within 1e-7 scaled units (interior-point steps stop just inside).
+        let at_lo = w[i] - lo[i] <= 1e-7;
+        let at_hi = hi[i] - w[i] <= 1e-7;
+        let r = if at_lo && gl[i] > 0.0 || at_hi && gl[i] < 0.0 {
+            0.0
+        } else {
+            gl[i].abs()
+        };
+        stat = stat.max(r);
+    }
+    let compl = vals
+        .c_in
+        .iter()
+        .zip(mu)
+        .fold(0.0f64, |m, (c, u)| m.max((c * u).abs()));
+    (stat, compl)
+}
+
+/// Runs the SQP from `w0`. `max_steps` (the `--steps` option) ends the solve after that many
+/// iterations with [`SolveStatus::StepLimit`]. `observer` sees every iteration.
+pub fn solve(
+    nlp: &impl Nlp,
+    w0: &[f64],
+    s: &SqpSettings,
+    max_steps: Option<usize>,
+    observer: &mut dyn FnMut(&IterationLog),
+) -> Result<SqpResult, PlanError> {
+    let start = Instant::now();
+    let n = nlp.n();
+    let (lo, hi) = (nlp.lower().to_vec(), nlp.upper().to_vec());
+    let mut w: Vec<f64> = w0
+        .iter()
+        .zip(lo.iter().zip(&hi))
+        .map(|(v, (l, u))| v.clamp(*l, *u))
+        .collect();
+    let (mut vals, mut jac) = nlp.jacobians(&w);
+    let mut lam = vec![0.0; nlp.m_eq()];
+    let mut mu = vec![0.0; nlp.m_in()];
+    let mut h = convexify(&nlp.hessian_blocks(&w, &lam, &mu), s);
+    let mut delta = s.trust_radius_init;
+    let mut rho = s.penalty_init;
+    let mut log = Vec::new();
+    let mut qp_total = 0.0;
+    let mut qp_failures = 0;
+    let mut stat = f64::NAN;
+    let mut compl = f64::NAN;
+    let mut status = SolveStatus::MaxIterations;
+    let limit = max_steps.map_or(s.max_iterations, |k| k.min(s.max_iterations));
+    // Best point: lowest objective among nearly feasible points, else least infeasible.
+    let accept_viol = 1e-4_f64.max(s.tol_feasibility);
+    let mut best = (w.clone(), violation(&vals), vals.f);
+    let better = |viol: f64, f: f64, b: &(Vec<f64>, f64, f64)| {
+        if viol <= accept_viol {
+            b.1 > accept_viol || f < b.2
+        } else {
+            viol < b.1
+        }
+    };
+    let mut iterations = 0;
+    let mut converged = false;
+    while iterations < limit {
+        iterations += 1;
+        let merit = vals.f + rho * l1_infeasibility(&vals.c_eq, &vals.c_in);
+        let qp = solve_qp(n, &h, &jac, &vals.c_eq, &vals.c_in, &w, &lo, &hi, delta, rho)?;
+        let Some(qp) = qp else {
+            qp_failures += 1;
+            delta *= 0.25;
+            let entry = IterationLog {
+                iteration: iterations,
+                objective: vals.f,
+                violation: violation(&vals),
+                stationarity: stat,
+                complementarity: compl,
+                trust_radius: delta,
+                penalty: rho,
+                ratio: f64::NAN,
+                step: 0.0,
+                accepted: false,
+                soc: false,
+                qp_iterations: 0,
+                qp_seconds: 0.0,
+            };
+            observer(&entry);
+            log.push(entry);
+            if qp_failures >= 3 {
+                status = SolveStatus::QpFailed;
+                break;
+            }
+            continue;
+        };
+        qp_failures = 0;
+        let mut qp_iters = qp.iterations;
+        let mut qp_secs = qp.seconds;
+        let d = &qp.d;
+        let step = d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        // Predicted reduction of the merit by the QP model.
+        let mut r_eq = vals.c_eq.clone();
+        spmv(&jac.eq, d, &mut r_eq);
+        let mut r_in = vals.c_in.clone();
+        spmv(&jac.ineq, d, &mut r_in);
+        let gd: f64 = jac.grad.iter().zip(d).map(|(g, x)| g * x).sum();
+        let pred = -(gd + 0.5 * quad_form(&h, d))
+            + rho * (l1_infeasibility(&vals.c_eq, &vals.c_in) - l1_infeasibility(&r_eq, &r_in));
+        let trial: Vec<f64> = (0..n).map(|i| (w[i] + d[i]).clamp(lo[i], hi[i])).collect();
+        let tv = nlp.values(&trial);
+        let tmerit = tv.f + rho * l1_infeasibility(&tv.c_eq, &tv.c_in);
+        let mut ratio = if pred > 0.0 { (merit - tmerit) / pred } else { f64::NAN };
+        let mut accepted_point = None;
+        let mut soc = false;
+        // 1e-12 relative: a predicted gain below round-off means the QP found no descent.
+        let negligible = pred <= 1e-12 * (1.0 + merit.abs());
+        if !negligible && ratio >= 0.05 && tmerit.is_finite() {
+            accepted_point = Some((trial, tv));
+        } else if !negligible {
+            // Second-order correction: the same model with the constraint values at the
+            // trial point, shifted back by the linear part of the first step.
+            let mut ce: Vec<f64> = tv.c_eq.clone();
+            let mut jd = vec![0.0; ce.len()];
+            spmv(&jac.eq, d, &mut jd);
+            for (c, j) in ce.iter_mut().zip(&jd) {
+                *c -= j;
+            }
+            let mut ci: Vec<f64> = tv.c_in.clone();
+            let mut jdi = vec![0.0; ci.len()];
+            spmv(&jac.ineq, d, &mut jdi);
+            for (c, j) in ci.iter_mut().zip(&jdi) {
+                *c -= j;
+            }
+            if let Some(q2) = solve_qp(n, &h, &jac, &ce, &ci, &w, &lo, &hi, delta, rho)? {
+                qp_iters += q2.iterations;
+                qp_secs += q2.seconds;
+                let trial2: Vec<f64> =
+                    (0..n).map(|i| (w[i] + q2.d[i]).clamp(lo[i], hi[i])).collect();
+                let tv2 = nlp.values(&trial2);
+                let tmerit2 = tv2.f + rho * l1_infeasibility(&tv2.c_eq, &tv2.c_in);
+                let ratio2 = (merit - tmerit2) / pred;
+                if tmerit2.is_finite() && ratio2 >= 0.05 {
+                    soc = true;
+                    ratio = ratio2;
+                    accepted_point = Some((trial2, tv2));
+                }
+            }
+        }
+        qp_total += qp_secs;
+        let accepted = accepted_point.is_some();
+        if let Some((wn, _)) = accepted_point {
+            w = wn;
+            let (v2, j2) = nlp.jacobians(&w);
+            vals = v2;
+            jac = j2;
+            lam = qp.lam_eq.clone();
+            mu = qp.mu_in.clone();
+            let (st, co) = kkt(nlp, &w, &vals, &jac, &lam, &mu);
+            stat = st;
+            compl = co;
+            let viol = violation(&vals);
+            if better(viol, vals.f, &best) {
+                best = (w.clone(), viol, vals.f);
+            }
+            if viol <= s.tol_feasibility && stat <= s.tol_stationarity && compl <= s.tol_complementarity
+            {
+                converged = true;
+            } else {
+                h = convexify(&nlp.hessian_blocks(&w, &lam, &mu), s);
+            }
+        } else if negligible {
+            // No model descent: check KKT here with the QP's multipliers.
+            let (st, co) = kkt(nlp, &w, &vals, &jac, &qp.lam_eq, &qp.mu_in);
+            stat = st;
+            compl = co;
+            lam = qp.lam_eq.clone();
+            mu = qp.mu_in.clone();
+            if violation(&vals) <= s.tol_feasibility
+                && stat <= s.tol_stationarity
+                && compl <= s.tol_complementarity
+            {
+                converged = true;
+            } else {
+                h = convexify(&nlp.hessian_blocks(&w, &lam, &mu), s);
+            }
+        }
+        let entry = IterationLog {
+            iteration: iterations,
+            objective: vals.f,
+            violation: violation(&vals),
+            stationarity: stat,
+            complementarity: compl,
+            trust_radius: delta,
+            penalty: rho,
+            ratio,
+            step,
+            accepted,
+            soc,
+            qp_iterations: qp_iters,
+            qp_seconds: qp_secs,
+        };
+        observer(&entry);
+        log.push(entry);
+        if converged {
+            status = SolveStatus::Converged;
+            break;
+        }
+        // Trust region and penalty updates.
+        if !accepted || ratio < 0.25 {
+            delta = 0.25 * step.max(s.trust_radius_min);
+        } else if ratio > 0.75 && step >= 0.9 * delta {
+            delta = (2.0 * delta).min(s.trust_radius_max);
+        }
+        let lam_max = qp
+            .lam_eq
+            .iter()
+            .chain(&qp.mu_in)
+            .fold(0.0f64, |m, v| m.max(v.abs()));
+        rho = rho.max(1.5 * lam_max);
+        if delta < s.trust_radius_min {
+            status = SolveStatus::Stalled;
+            break;
+        }
+    }
+    if !converged && status == SolveStatus::MaxIterations && max_steps.is_some_and(|k| iterations >= k)
+    {
+        status = SolveStatus::StepLimit;
+    }
+    // Not converged: return the best point seen (the last one unless an earlier was better).
+    if !converged && better(best.1, best.2, &(w.clone(), violation(&vals), vals.f)) {
+        w = best.0.clone();
+        let (v2, j2) = nlp.jacobians(&w);
+        vals = v2;
+        jac = j2;
+        let (st, co) = kkt(nlp, &w, &vals, &jac, &lam, &mu);
+        stat = st;
+        compl = co;
+    }
+    Ok(SqpResult {
+        violation: violation(&vals),
+        objective: vals.f,
+        w,
+        lam_eq: lam,
+        mu_in: mu,
+        status,
+        iterations,
+        stationarity: stat,
+        complementarity: compl,
+        log,
+        seconds: start.elapsed().as_secs_f64(),
+        qp_seconds: qp_total,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// HS071-like toy: min (x0 - 1)^2 + (x1 - 2)^2  s.t.  x0^2 + x1^2 = 1, x0 - x1 <= 0.5,
+    /// with a known solution on the unit circle toward (1, 2): (1, 2)/sqrt(5).
+    struct Toy;
+    impl Nlp for Toy {
+        fn n(&self) -> usize {
+            2
+        }
+        fn m_eq(&self) -> usize {
+            1
+        }
+        fn m_in(&self) -> usize {
+            1
+        }
+        fn lower(&self) -> &[f64] {
+            &[-5.0, -5.0]
+        }
+        fn upper(&self) -> &[f64] {
+            &[5.0, 5.0]
+        }
+        fn values(&self, w: &[f64]) -> Values {
+            Values {
+                f: (w[0] - 1.0).powi(2) + (w[1] - 2.0).powi(2),
+                c_eq: vec![w[0] * w[0] + w[1] * w[1] - 1.0],
+                c_in: vec![w[0] - w[1] - 0.5],
+            }
+        }
+        fn jacobians(&self, w: &[f64]) -> (Values, Jacobians) {
+            let j = Jacobians {
+                grad: vec![2.0 * (w[0] - 1.0), 2.0 * (w[1] - 2.0)],
+                eq: vec![(0, 0, 2.0 * w[0]), (0, 1, 2.0 * w[1])],
+                ineq: vec![(0, 0, 1.0), (0, 1, -1.0)],
+            };
+            (self.values(w), j)
+        }
+        fn hessian_blocks(&self, _w: &[f64], lam: &[f64], _mu: &[f64]) -> Vec<HessianBlock> {
+            let d = 2.0 + 2.0 * lam[0];
+            vec![HessianBlock {
+                vars: vec![0, 1],
+                matrix: DMatrix::from_row_slice(2, 2, &[d, 0.0, 0.0, d]),
+                convex: false,
+            }]
+        }
+    }
+
+    #[test]
+    fn toy_problem_reaches_the_known_optimum() {
+        for start in [[3.0, -4.0], [0.0, 0.0], [-2.0, 1.0]] {
+            let r = solve(&Toy, &start, &SqpSettings::default(), None, &mut |_| {}).unwrap();
+            assert_eq!(r.status, SolveStatus::Converged, "from {start:?}: {:?}", r.log);
+            let s5 = 5f64.sqrt();
+            // 1e-5: stationarity tolerance 1e-6 with O(1) curvature.
+            assert!((r.w[0] - 1.0 / s5).abs() < 1e-5 && (r.w[1] - 2.0 / s5).abs() < 1e-5, "{:?}", r.w);
+            // lambda = sqrt(5) - 1 from grad f + lambda grad c = 0.
+            assert!((r.lam_eq[0] - (s5 - 1.0)).abs() < 1e-4, "{:?}", r.lam_eq);
+        }
+    }
+
+    #[test]
+    fn active_inequality_and_step_limit() {
+        // Shift the target so the inequality binds: min (x0 - 2)^2 + (x1 + 1)^2 on the circle
+        // with x0 - x1 <= 0.5: the solution is the circle point with x0 - x1 = 0.5.
+        struct Toy2;
+        impl Nlp for Toy2 {
+            fn n(&self) -> usize {
+                2
+            }
+            fn m_eq(&self) -> usize {
+                1
+            }
+            fn m_in(&self) -> usize {
+                1
+            }
+            fn lower(&self) -> &[f64] {
+                &[-5.0, -5.0]
+            }
+            fn upper(&self) -> &[f64] {
+                &[5.0, 5.0]
+            }
+            fn values(&self, w: &[f64]) -> Values {
+                Values {
+                    f: (w[0] - 2.0).powi(2) + (w[1] + 1.0).powi(2),
+                    c_eq: vec![w[0] * w[0] + w[1] * w[1] - 1.0],
+                    c_in: vec![w[0] - w[1] - 0.5],
+                }
+            }
+            fn jacobians(&self, w: &[f64]) -> (Values, Jacobians) {
+                let j = Jacobians {
+                    grad: vec![2.0 * (w[0] - 2.0), 2.0 * (w[1] + 1.0)],
+                    eq: vec![(0, 0, 2.0 * w[0]), (0, 1, 2.0 * w[1])],
+                    ineq: vec![(0, 0, 1.0), (0, 1, -1.0)],
+                };
+                (self.values(w), j)
+            }
+            fn hessian_blocks(&self, _w: &[f64], lam: &[f64], _mu: &[f64]) -> Vec<HessianBlock> {
+                let d = 2.0 + 2.0 * lam[0];
+                vec![HessianBlock {
+                    vars: vec![0, 1],
+                    matrix: DMatrix::from_row_slice(2, 2, &[d, 0.0, 0.0, d]),
+                    convex: false,
+                }]
+            }
+        }
+        let r = solve(&Toy2, &[0.0, 1.0], &SqpSettings::default(), None, &mut |_| {}).unwrap();
+        assert_eq!(r.status, SolveStatus::Converged, "{:?}", r.log);
+        // x0 - x1 = 0.5 and x0^2 + x1^2 = 1: x0 = (0.5 + sqrt(1.75)) / 2.
+        let x0 = (0.5 + 1.75f64.sqrt()) / 2.0;
+        assert!((r.w[0] - x0).abs() < 1e-5 && (r.w[1] - (x0 - 0.5)).abs() < 1e-5, "{:?}", r.w);
+        assert!(r.mu_in[0] > 0.0);
+        let r1 = solve(&Toy2, &[0.0, 1.0], &SqpSettings::default(), Some(1), &mut |_| {}).unwrap();
+        assert_eq!(r1.status, SolveStatus::StepLimit);
+        assert_eq!(r1.iterations, 1);
+    }
+}
