@@ -87,8 +87,11 @@ pub struct PlanConfig {
     pub margin_m: f64,
     /// Combined-acceleration circle radius as a fraction of `min(mu) g`; `None` turns it off.
     pub friction_circle: Option<f64>,
-    /// Weight of the input-rate regularisation (s per scaled unit squared).
-    pub rate_weight: f64,
+    /// Weights of the input-rate regularisation `[steer, a_x]` (s per scaled unit squared;
+    /// scaled units 0.1 rad and 5 m/s^2).
+    pub rate_weight: [f64; 2],
+    /// Slip-angle limit as a fraction of each tyre's peak slip; `None` turns it off.
+    pub slip_limit: Option<f64>,
     /// Minimum-curvature QP settings.
     pub curvature: CurvatureConfig,
     /// SQP settings.
@@ -101,7 +104,8 @@ impl Default for PlanConfig {
             ds_m: 5.0,
             margin_m: 0.2,
             friction_circle: Some(1.0),
-            rate_weight: 1e-4,
+            rate_weight: [1e-3, 1e-5],
+            slip_limit: Some(1.0),
             curvature: CurvatureConfig::default(),
             sqp: SqpSettings::default(),
         }
@@ -129,8 +133,15 @@ impl PlanConfig {
         {
             return bad("friction-circle", k, "a fraction of mu g in (0, 2]");
         }
-        if !(self.rate_weight.is_finite() && self.rate_weight >= 0.0) {
-            return bad("rate-weight", self.rate_weight, "a weight >= 0");
+        if let Some(k) = self.slip_limit
+            && !(k.is_finite() && k > 0.0 && k <= 1.5)
+        {
+            return bad("slip-limit", k, "a fraction of the peak slip in (0, 1.5]");
+        }
+        for w in self.rate_weight {
+            if !(w.is_finite() && w >= 0.0) {
+                return bad("rate-weight", w, "a weight >= 0");
+            }
         }
         let s = &self.sqp;
         if s.max_iterations == 0 {
@@ -565,7 +576,7 @@ pub fn plan_time(
     let comp = compensation.offsets(&stages)?;
     let start_tau: Vec<f64> = (0..n).map(|k| tau_of(grid.kappa[k], &xs[k])).collect();
     let start_lap = grid.h_m * start_tau.iter().sum::<f64>();
-    let problem = TimeProblem::new(&pv, &grid, comp.clone(), config.rate_weight);
+    let problem = TimeProblem::new(&pv, &grid, comp.clone(), config.rate_weight, config.slip_limit);
     let w0 = problem.pack(&xs, &us);
     let r = sqp::solve(&problem, &w0, &config.sqp, max_steps, observer)?;
     let (x, u) = problem.unpack(&r.w);
@@ -591,3 +602,6 @@ pub fn plan_time(
     };
     Ok(assemble(&grid, &pv, &x, &u, &tau, &comp, summary, r.log))
 }
+
+#[cfg(test)]
+mod tests;

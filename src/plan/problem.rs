@@ -27,17 +27,26 @@
 //! quasi-steady values, and the tests check the plan against an RK4 integration of the model.
 //!
 //! **Objective.** `T = sum_k h / s'_k` (eq. 9; the trapezoidal quadrature of `dt = ds / s'` on
-//! a periodic grid) plus `w_rate sum_k |u_{k+1} - u_k|^2` in scaled units, a small
-//! regularisation that removes the input chatter a stiff trapezoidal scheme would otherwise
-//! allow (default weight 1e-4 s: it changes the lap time by milliseconds).
+//! a periodic grid) plus `sum_k w_i (u_{k+1,i} - u_{k,i})^2` in scaled units (0.1 rad, 5 m/s^2),
+//! a small input-rate regularisation. Without it the optimiser finds a model artefact: under
+//! braking at `a_x,min` a steering zig-zag from stage to stage makes the front tyre scrub speed
+//! (`F_yf sin(delta)`), because the nominal model has no longitudinal tyre limit. The default
+//! weights (1e-3 s for steer, 1e-5 s for `a_x`) cost milliseconds on a lap of smooth inputs and
+//! make such chatter unprofitable.
 //!
 //! **Bounds and inequalities.** `vx >= vx_min`, `|steer| <= steer_max`,
 //! `a_x in [a_x,min, a_x,max]`, `e_y` in the corridor of [`super::grid::Grid`], and safety
 //! boxes `|vy| <= 3 m/s`, `|yaw_rate| <= 2 rad/s`, `|e_psi| <= 0.8 rad`, `vx <= 1.5 v_top` that
 //! keep `s' > 0` everywhere in the box. Per stage, when present: the power limit
 //! `m a_x vx / P - 1 <= 0` and the combined-acceleration circle
-//! `(a_x^2 + (vx yaw_rate)^2) / r^2 - 1 <= 0` (the nominal model has no longitudinal tyre
-//! limit, so without it a plan may brake at 12 m/s^2 while cornering at 1.5 g).
+//! `(a_x,t^2 + a_y,t^2) / r^2 - 1 <= 0` on the total tyre force per unit mass in the body frame,
+//! `a_x,t = a_x - F_yf sin(delta) / m`, `a_y,t = (F_yf cos(delta) + F_yr) / m` (the nominal model
+//! has no longitudinal tyre limit, so without it a plan may brake at 12 m/s^2 while cornering at
+//! 1.5 g; in steady cornering `a_y,t = vx yaw_rate`), and the slip
+//! limits `(alpha_f / alpha_f,peak)^2 <= 1`, `(alpha_r / alpha_r,peak)^2 <= 1`: beyond its peak a
+//! tyre gives less force for more slip, a region a tracking controller cannot recover from,
+//! and at the peak itself `dF_y / d alpha = 0` makes the dynamics constraints degenerate for
+//! the SQP; with the limit the saturated tyre is an active, well-conditioned constraint.
 
 use nalgebra::{DMatrix, SVector};
 use num_dual::{Dual2SVec64, DualNum, DualSVec64, hessian, jacobian};
@@ -74,7 +83,8 @@ pub struct TimeProblem<'a> {
     p_d2: ModelParams<Dual2SVec64<NZ>>,
     lower: Vec<f64>,
     upper: Vec<f64>,
-    rate_weight: f64,
+    rate_weight: [f64; NU],
+    slip_limit: Option<f64>,
     n_in: usize,
 }
 
@@ -82,13 +92,22 @@ pub struct TimeProblem<'a> {
 struct StageOut<T> {
     g: [T; NX],
     tau: T,
-    ineq: [T; 2],
+    ineq: [T; MAX_INEQ],
 }
+
+/// Most inequalities per stage: power, friction circle, front and rear slip.
+const MAX_INEQ: usize = 4;
 
 impl<'a> TimeProblem<'a> {
     /// The problem on `grid` with per-stage compensation `comp` (`[d vy', d yaw_rate']`) and
     /// input-rate weight `rate_weight` (s per scaled unit squared).
-    pub fn new(pv: &'a PlanVehicle, grid: &'a Grid, comp: Vec<[f64; 2]>, rate_weight: f64) -> Self {
+    pub fn new(
+        pv: &'a PlanVehicle,
+        grid: &'a Grid,
+        comp: Vec<[f64; 2]>,
+        rate_weight: [f64; NU],
+        slip_limit: Option<f64>,
+    ) -> Self {
         let n = grid.n();
         assert_eq!(comp.len(), n, "one compensation per stage");
         let vx_max = (1.5 * pv.top_speed_m_s()).min(200.0);
@@ -118,7 +137,9 @@ impl<'a> TimeProblem<'a> {
                 upper.push(hi[i] / SCALE[i]);
             }
         }
-        let n_in = pv.p_max_w.is_some() as usize + pv.ellipse_m_s2.is_some() as usize;
+        let n_in = pv.p_max_w.is_some() as usize
+            + pv.ellipse_m_s2.is_some() as usize
+            + 2 * slip_limit.is_some() as usize;
         Self {
             pv,
             grid,
@@ -129,6 +150,7 @@ impl<'a> TimeProblem<'a> {
             lower,
             upper,
             rate_weight,
+            slip_limit,
             n_in,
         }
     }
@@ -218,7 +240,8 @@ impl<'a> TimeProblem<'a> {
         };
         let x = [z[0], z[1], z[2], z[3], z[4], T::from(self.grid.s_m[k])];
         let u = [z[5], z[6]];
-        let f = self.pv.model.derivatives(p, &road, &x, &u);
+        let out = self.pv.model.evaluate(p, &road, &x, &u, None);
+        let f = out.xdot;
         let sdot = f[5];
         let tau = sdot.recip();
         let c = self.comp[k];
@@ -229,30 +252,46 @@ impl<'a> TimeProblem<'a> {
             f[3] * tau,
             f[4] * tau,
         ];
-        let mut ineq = [T::from(0.0); 2];
+        let mut ineq = [T::from(0.0); MAX_INEQ];
         let mut t = 0;
         if let Some(pmax) = self.pv.p_max_w {
             ineq[t] = z[6] * z[0] * (self.pv.mass_kg / pmax) - 1.0;
             t += 1;
         }
         if let Some(r) = self.pv.ellipse_m_s2 {
-            let ay = z[0] * z[2];
-            ineq[t] = (z[6] * z[6] + ay * ay) * (1.0 / (r * r)) - 1.0;
+            // Total tyre force per unit mass in the body frame: the longitudinal command less
+            // the front tyre's drag component, and the lateral axle forces.
+            let [fyf, fyr] = out.fy_n;
+            let [delta, ax] = out.u_eff;
+            let inv_m = 1.0 / self.pv.mass_kg;
+            let axt = ax - fyf * delta.sin() * inv_m;
+            let ayt = (fyf * delta.cos() + fyr) * inv_m;
+            ineq[t] = (axt * axt + ayt * ayt) * (1.0 / (r * r)) - 1.0;
+            t += 1;
+        }
+        if let Some(frac) = self.slip_limit {
+            let alpha = out.alpha_rad;
+            for a in 0..2 {
+                let lim = frac * self.pv.alpha_peak_rad[a];
+                let q = alpha[a] * (1.0 / lim);
+                ineq[t] = q * q - 1.0;
+                t += 1;
+            }
         }
         StageOut { g, tau, ineq }
     }
 
-    fn rate_penalty(&self, w: &[f64]) -> f64 {
+    /// The input-rate penalty of the pair `(k, k + 1)`, by stage `k`.
+    fn rate_by_stage(&self, w: &[f64]) -> Vec<f64> {
         let n = self.stages();
-        let mut acc = 0.0;
-        for k in 0..n {
-            let k1 = (k + 1) % n;
-            for i in NX..NZ {
-                let d = w[NZ * k1 + i] - w[NZ * k + i];
-                acc += d * d;
-            }
-        }
-        self.rate_weight * acc
+        (0..n)
+            .map(|k| {
+                let k1 = (k + 1) % n;
+                (NX..NZ)
+                    .map(|i| self.rate_weight[i - NX] * (w[NZ * k1 + i] - w[NZ * k + i]).powi(2))
+                    .sum()
+            })
+            .collect()
     }
 }
 
@@ -283,12 +322,12 @@ impl Nlp for TimeProblem<'_> {
         let outs: Vec<StageOut<f64>> = (0..n)
             .map(|k| self.stage(k, &self.z_of(w, k), &self.p_f64))
             .collect();
-        let mut f = self.rate_penalty(w);
+        let mut f_stage = self.rate_by_stage(w);
         let mut c_eq = Vec::with_capacity(NX * n);
         let mut c_in = Vec::with_capacity(self.n_in * n);
         for k in 0..n {
             let k1 = (k + 1) % n;
-            f += h * outs[k].tau;
+            f_stage[k] += h * outs[k].tau;
             for i in 0..NX {
                 c_eq.push(
                     w[NZ * k1 + i] - w[NZ * k + i]
@@ -297,7 +336,12 @@ impl Nlp for TimeProblem<'_> {
             }
             c_in.extend_from_slice(&outs[k].ineq[..self.n_in]);
         }
-        Values { f, c_eq, c_in }
+        Values {
+            f: f_stage.iter().sum(),
+            f_stage,
+            c_eq,
+            c_in,
+        }
     }
 
     fn jacobians(&self, w: &[f64]) -> (Values, Jacobians) {
@@ -308,16 +352,17 @@ impl Nlp for TimeProblem<'_> {
         let mut dg = vec![[[0.0; NZ]; NX]; n];
         let mut tau = vec![0.0; n];
         let mut dtau = vec![[0.0; NZ]; n];
-        let mut ineq = vec![[0.0; 2]; n];
-        let mut dineq = vec![[[0.0; NZ]; 2]; n];
+        let mut ineq = vec![[0.0; MAX_INEQ]; n];
+        let mut dineq = vec![[[0.0; NZ]; MAX_INEQ]; n];
         for k in 0..n {
             let z = SVector::<f64, NZ>::from(self.z_of(w, k));
             let (val, jac) = jacobian(
                 |zd: SVector<DualSVec64<NZ>, NZ>| {
                     let zz: [DualSVec64<NZ>; NZ] = std::array::from_fn(|i| zd[i]);
                     let o = self.stage(k, &zz, &self.p_d1);
-                    SVector::<DualSVec64<NZ>, 8>::from([
+                    SVector::<DualSVec64<NZ>, 10>::from([
                         o.g[0], o.g[1], o.g[2], o.g[3], o.g[4], o.tau, o.ineq[0], o.ineq[1],
+                        o.ineq[2], o.ineq[3],
                     ])
                 },
                 &z,
@@ -332,28 +377,29 @@ impl Nlp for TimeProblem<'_> {
             for j in 0..NZ {
                 dtau[k][j] = jac[(5, j)] * SCALE[j];
             }
-            for t in 0..2 {
+            for t in 0..MAX_INEQ {
                 ineq[k][t] = val[6 + t];
                 for j in 0..NZ {
                     dineq[k][t][j] = jac[(6 + t, j)] * SCALE[j];
                 }
             }
         }
-        let mut f = self.rate_penalty(w);
+        let mut f_stage = self.rate_by_stage(w);
         let mut grad = vec![0.0; NZ * n];
         let mut c_eq = Vec::with_capacity(NX * n);
         let mut c_in = Vec::with_capacity(self.n_in * n);
         let mut jac = Jacobians::with_capacity(NX * n * 2 * NZ, self.n_in * n * NZ);
         for k in 0..n {
             let k1 = (k + 1) % n;
-            f += h * tau[k];
+            f_stage[k] += h * tau[k];
             for j in 0..NZ {
                 grad[NZ * k + j] += h * dtau[k][j];
             }
             for i in NX..NZ {
                 let d = w[NZ * k1 + i] - w[NZ * k + i];
-                grad[NZ * k1 + i] += 2.0 * self.rate_weight * d;
-                grad[NZ * k + i] -= 2.0 * self.rate_weight * d;
+                let c = 2.0 * self.rate_weight[i - NX];
+                grad[NZ * k1 + i] += c * d;
+                grad[NZ * k + i] -= c * d;
             }
             for i in 0..NX {
                 let row = NX * k + i;
@@ -382,7 +428,32 @@ impl Nlp for TimeProblem<'_> {
             }
         }
         jac.grad = grad;
-        (Values { f, c_eq, c_in }, jac)
+        let f = f_stage.iter().sum();
+        (
+            Values {
+                f,
+                f_stage,
+                c_eq,
+                c_in,
+            },
+            jac,
+        )
+    }
+
+    fn n_stages(&self) -> usize {
+        self.stages()
+    }
+
+    fn var_stage(&self, i: usize) -> usize {
+        i / NZ
+    }
+
+    fn eq_stage(&self, r: usize) -> usize {
+        r / NX
+    }
+
+    fn in_stage(&self, r: usize) -> usize {
+        r / self.n_in.max(1)
     }
 
     fn hessian_blocks(&self, w: &[f64], lam_eq: &[f64], mu_in: &[f64]) -> Vec<HessianBlock> {
@@ -395,7 +466,7 @@ impl Nlp for TimeProblem<'_> {
             // both with weight -h/2 / S_i on g_k,i.
             let wg: [f64; NX] =
                 std::array::from_fn(|i| -0.5 * h * (lam_eq[NX * k + i] + lam_eq[NX * km + i]) / SCALE[i]);
-            let mu: [f64; 2] =
+            let mu: [f64; MAX_INEQ] =
                 std::array::from_fn(|t| if t < self.n_in { mu_in[self.n_in * k + t] } else { 0.0 });
             let z = SVector::<f64, NZ>::from(self.z_of(w, k));
             let (_, _, hess) = hessian(
@@ -420,12 +491,15 @@ impl Nlp for TimeProblem<'_> {
                 convex: false,
             });
         }
-        if self.rate_weight > 0.0 {
+        {
             // The rate penalty is an exact convex quadratic: pass it as such.
             for k in 0..n {
                 let k1 = (k + 1) % n;
                 for i in NX..NZ {
-                    let c = 2.0 * self.rate_weight;
+                    let c = 2.0 * self.rate_weight[i - NX];
+                    if c == 0.0 {
+                        continue;
+                    }
                     blocks.push(HessianBlock {
                         vars: vec![NZ * k + i, NZ * k1 + i],
                         matrix: DMatrix::from_row_slice(2, 2, &[c, -c, -c, c]),

@@ -6,8 +6,9 @@
 //! `yaw_rate = v kappa` (`v = |(vx, vy)|`) with `vx' = vy' = yaw_rate' = 0`. Newton's method on
 //! those three equations of [`crate::vehicle::Model`] (Jacobian from num-dual) gives
 //! `(vy, steer, a_x)`. A state counts as drivable when both slip angles are on the stable side
-//! of the tyre peak, `|steer| <= steer_max`, `a_x` is within the drive limit and
-//! `a_x^2 + (vx yaw_rate)^2 <= r^2` (the combined-acceleration circle, if on). The cornering
+//! of the tyre peak, `|steer| <= steer_max`, `a_x` is within the drive limit and the total tyre
+//! force per unit mass lies in the combined-acceleration circle of radius `r` (if on; see
+//! [`super::problem`]). The cornering
 //! limit `v_lim(kappa)` is the largest drivable `vx`, by bisection with continuation (the
 //! last drivable solution seeds the next Newton solve, which keeps Newton on the stable branch
 //! next to the fold at the tyre peak).
@@ -139,10 +140,20 @@ pub fn drivable(pv: &PlanVehicle, ss: &SteadyState) -> bool {
     // 1e-9 rad: the fold itself (slip exactly at the peak) counts as drivable.
     let on_stable_side = alpha[0].abs() <= pv.alpha_peak_rad[0] + 1e-9
         && alpha[1].abs() <= pv.alpha_peak_rad[1] + 1e-9;
-    let ay = ss.vx * ss.yaw_rate;
+    // Total tyre force per unit mass (as in the NLP's friction circle).
+    let out = pv.model.evaluate(
+        &pv.model.params,
+        &ConstantRoad::default(),
+        &x,
+        &[ss.steer, ss.a_x],
+        None,
+    );
+    let [delta, ax] = out.u_eff;
+    let axt = ax - out.fy_n[0] * delta.sin() / pv.mass_kg;
+    let ayt = (out.fy_n[0] * delta.cos() + out.fy_n[1]) / pv.mass_kg;
     let in_circle = pv
         .ellipse_m_s2
-        .is_none_or(|r| ss.a_x * ss.a_x + ay * ay <= r * r);
+        .is_none_or(|r| axt * axt + ayt * ayt <= r * r);
     on_stable_side
         && ss.steer.abs() <= pv.steer_max_rad
         && ss.a_x <= pv.ax_drive_max(ss.vx)

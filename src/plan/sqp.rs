@@ -68,6 +68,8 @@ use super::PlanError;
 pub struct Values {
     /// Objective.
     pub f: f64,
+    /// The objective split by stage (sums to `f`).
+    pub f_stage: Vec<f64>,
     /// Equality constraints (want 0).
     pub c_eq: Vec<f64>,
     /// Inequality constraints (want <= 0).
@@ -125,6 +127,22 @@ pub trait Nlp {
     fn jacobians(&self, w: &[f64]) -> (Values, Jacobians);
     /// Hessian of the Lagrangian `f + lam^T c_E + mu^T c_I` as a sum of blocks.
     fn hessian_blocks(&self, w: &[f64], lam_eq: &[f64], mu_in: &[f64]) -> Vec<HessianBlock>;
+    /// Number of stages (trust-region blocks); 1 for an unstructured problem.
+    fn n_stages(&self) -> usize {
+        1
+    }
+    /// Stage of variable `i`.
+    fn var_stage(&self, _i: usize) -> usize {
+        0
+    }
+    /// Stage of equality row `r`.
+    fn eq_stage(&self, _r: usize) -> usize {
+        0
+    }
+    /// Stage of inequality row `r`.
+    fn in_stage(&self, _r: usize) -> usize {
+        0
+    }
 }
 
 /// How indefinite Hessian blocks are made positive definite.
@@ -320,12 +338,6 @@ fn convexify(blocks: &[HessianBlock], s: &SqpSettings) -> Vec<(usize, usize, f64
     out
 }
 
-/// `d^T H d` for upper-triangle triplets.
-fn quad_form(h: &[(usize, usize, f64)], d: &[f64]) -> f64 {
-    h.iter()
-        .map(|&(r, c, v)| if r == c { v * d[r] * d[r] } else { 2.0 * v * d[r] * d[c] })
-        .sum()
-}
 
 struct QpOut {
     d: Vec<f64>,
@@ -346,7 +358,7 @@ fn solve_qp(
     w: &[f64],
     lower: &[f64],
     upper: &[f64],
-    delta: f64,
+    radius: &[f64],
     rho: f64,
 ) -> Result<Option<QpOut>, PlanError> {
     let (me, mi) = (c_eq.len(), c_in.len());
@@ -406,12 +418,12 @@ fn solve_qp(
         ai.push(row);
         aj.push(i);
         av.push(1.0);
-        b.push((upper[i] - w[i]).min(delta).max(0.0));
+        b.push((upper[i] - w[i]).min(radius[i]).max(0.0));
         row += 1;
         ai.push(row);
         aj.push(i);
         av.push(-1.0);
-        b.push((w[i] - lower[i]).min(delta).max(0.0));
+        b.push((w[i] - lower[i]).min(radius[i]).max(0.0));
         row += 1;
     }
     let a = CscMatrix::new_from_triplets(rows, nq, ai, aj, av);
@@ -475,8 +487,116 @@ fn kkt(
     (stat, compl)
 }
 
+/// Minimum-norm correction `d = -J_A^T (J_A J_A^T + eps I)^{-1} r` of the residuals `r` of the
+/// rows `rows` (equalities, then active inequalities offset by `m_eq`), with the variables in
+/// `frozen` held (at a bound). Sparse Cholesky (faer): `J_A J_A^T` is banded.
+fn min_norm_correction(
+    n: usize,
+    jac: &Jacobians,
+    m_eq: usize,
+    rows: &[usize],
+    r: &[f64],
+    frozen: &[bool],
+) -> Option<Vec<f64>> {
+    use faer::sparse::{SparseColMat, Triplet};
+    let na = rows.len();
+    if na == 0 {
+        return Some(vec![0.0; n]);
+    }
+    let mut pos = vec![usize::MAX; m_eq + jac.ineq.iter().map(|t| t.0 + 1).max().unwrap_or(0)];
+    for (a, &row) in rows.iter().enumerate() {
+        pos[row] = a;
+    }
+    // Entries of J_A by column.
+    let mut by_col: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
+    for &(r0, c, v) in &jac.eq {
+        if pos[r0] != usize::MAX && !frozen[c] {
+            by_col[c].push((pos[r0], v));
+        }
+    }
+    for &(r0, c, v) in &jac.ineq {
+        let row = m_eq + r0;
+        if pos[row] != usize::MAX && !frozen[c] {
+            by_col[c].push((pos[row], v));
+        }
+    }
+    let mut trips = Vec::new();
+    for col in &by_col {
+        for &(a, va) in col {
+            for &(b, vb) in col {
+                if a >= b {
+                    trips.push(Triplet::new(a, b, va * vb));
+                }
+            }
+        }
+    }
+    for a in 0..na {
+        // 1e-10: keeps J_A J_A^T definite when rows are dependent, far below its O(1) entries.
+        trips.push(Triplet::new(a, a, 1e-10));
+    }
+    let m = SparseColMat::<usize, f64>::try_new_from_triplets(na, na, &trips).ok()?;
+    let llt = m.sp_cholesky(faer::Side::Lower).ok()?;
+    let mut y = faer::Mat::<f64>::from_fn(na, 1, |i, _| r[i]);
+    faer::linalg::solvers::Solve::solve_in_place(&llt, y.as_mut());
+    let mut d = vec![0.0; n];
+    for (c, col) in by_col.iter().enumerate() {
+        for &(a, v) in col {
+            d[c] -= v * y[(a, 0)];
+        }
+    }
+    d.iter().all(|v| v.is_finite()).then_some(d)
+}
+
+/// Per-stage split of the merit `f + rho (|c_E|_1 + |c_I^+|_1)`.
+fn merit_by_stage(nlp: &impl Nlp, v: &Values, rho: f64) -> Vec<f64> {
+    let mut m = v.f_stage.clone();
+    for (r, c) in v.c_eq.iter().enumerate() {
+        m[nlp.eq_stage(r)] += rho * c.abs();
+    }
+    for (r, c) in v.c_in.iter().enumerate() {
+        m[nlp.in_stage(r)] += rho * c.max(0.0);
+    }
+    m
+}
+
+/// Per-stage split of the QP model's predicted merit reduction.
+#[allow(clippy::too_many_arguments)]
+fn predicted_by_stage(
+    nlp: &impl Nlp,
+    h: &[(usize, usize, f64)],
+    jac: &Jacobians,
+    v: &Values,
+    r_eq: &[f64],
+    r_in: &[f64],
+    d: &[f64],
+    rho: f64,
+) -> Vec<f64> {
+    let mut p = vec![0.0; nlp.n_stages()];
+    for (i, (g, x)) in jac.grad.iter().zip(d).enumerate() {
+        p[nlp.var_stage(i)] -= g * x;
+    }
+    for &(r, c, val) in h {
+        let q = if r == c { val * d[r] * d[r] } else { 2.0 * val * d[r] * d[c] };
+        p[nlp.var_stage(r.min(c))] -= 0.5 * q;
+    }
+    for (r, (c0, c1)) in v.c_eq.iter().zip(r_eq).enumerate() {
+        p[nlp.eq_stage(r)] += rho * (c0.abs() - c1.abs());
+    }
+    for (r, (c0, c1)) in v.c_in.iter().zip(r_in).enumerate() {
+        p[nlp.in_stage(r)] += rho * (c0.max(0.0) - c1.max(0.0));
+    }
+    p
+}
+
 /// Runs the SQP from `w0`. `max_steps` (the `--steps` option) ends the solve after that many
 /// iterations with [`SolveStatus::StepLimit`]. `observer` sees every iteration.
+///
+/// The trust region is a box per stage (`Delta_k` for all variables of stage `k`): the
+/// merit change and its prediction split exactly into per-stage parts, so a stage whose
+/// model is poor (actual reduction short of its predicted share by more than its own
+/// prediction plus the average) shrinks its box, and stages whose model is good grow theirs.
+/// One sharp corner then no longer throttles the steps on the rest of the lap. When a step
+/// fails globally with no stage to blame, all boxes shrink, as in the classical method.
 pub fn solve(
     nlp: &impl Nlp,
     w0: &[f64],
@@ -486,6 +606,8 @@ pub fn solve(
 ) -> Result<SqpResult, PlanError> {
     let start = Instant::now();
     let n = nlp.n();
+    let ns = nlp.n_stages();
+    let m_eq = nlp.m_eq();
     let (lo, hi) = (nlp.lower().to_vec(), nlp.upper().to_vec());
     let mut w: Vec<f64> = w0
         .iter()
@@ -493,10 +615,10 @@ pub fn solve(
         .map(|(v, (l, u))| v.clamp(*l, *u))
         .collect();
     let (mut vals, mut jac) = nlp.jacobians(&w);
-    let mut lam = vec![0.0; nlp.m_eq()];
+    let mut lam = vec![0.0; m_eq];
     let mut mu = vec![0.0; nlp.m_in()];
     let mut h = convexify(&nlp.hessian_blocks(&w, &lam, &mu), s);
-    let mut delta = s.trust_radius_init;
+    let mut delta = vec![s.trust_radius_init; ns];
     let mut rho = s.penalty_init;
     let mut log = Vec::new();
     let mut qp_total = 0.0;
@@ -519,18 +641,22 @@ pub fn solve(
     let mut converged = false;
     while iterations < limit {
         iterations += 1;
+        let radius: Vec<f64> = (0..n).map(|i| delta[nlp.var_stage(i)]).collect();
+        let delta_max = delta.iter().fold(0.0f64, |m, v| m.max(*v));
         let merit = vals.f + rho * l1_infeasibility(&vals.c_eq, &vals.c_in);
-        let qp = solve_qp(n, &h, &jac, &vals.c_eq, &vals.c_in, &w, &lo, &hi, delta, rho)?;
+        let qp = solve_qp(n, &h, &jac, &vals.c_eq, &vals.c_in, &w, &lo, &hi, &radius, rho)?;
         let Some(qp) = qp else {
             qp_failures += 1;
-            delta *= 0.25;
+            for dk in delta.iter_mut() {
+                *dk *= 0.25;
+            }
             let entry = IterationLog {
                 iteration: iterations,
                 objective: vals.f,
                 violation: violation(&vals),
                 stationarity: stat,
                 complementarity: compl,
-                trust_radius: delta,
+                trust_radius: delta_max,
                 penalty: rho,
                 ratio: f64::NAN,
                 step: 0.0,
@@ -548,48 +674,48 @@ pub fn solve(
             continue;
         };
         qp_failures = 0;
-        let mut qp_iters = qp.iterations;
-        let mut qp_secs = qp.seconds;
         let d = &qp.d;
         let step = d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        // Predicted reduction of the merit by the QP model.
+        let mut step_k = vec![0.0f64; ns];
+        for (i, v) in d.iter().enumerate() {
+            let k = nlp.var_stage(i);
+            step_k[k] = step_k[k].max(v.abs());
+        }
+        // Predicted reduction of the merit by the QP model, by stage.
         let mut r_eq = vals.c_eq.clone();
         spmv(&jac.eq, d, &mut r_eq);
         let mut r_in = vals.c_in.clone();
         spmv(&jac.ineq, d, &mut r_in);
-        let gd: f64 = jac.grad.iter().zip(d).map(|(g, x)| g * x).sum();
-        let pred = -(gd + 0.5 * quad_form(&h, d))
-            + rho * (l1_infeasibility(&vals.c_eq, &vals.c_in) - l1_infeasibility(&r_eq, &r_in));
+        let pred_k = predicted_by_stage(nlp, &h, &jac, &vals, &r_eq, &r_in, d, rho);
+        let pred: f64 = pred_k.iter().sum();
+        let merit_k = merit_by_stage(nlp, &vals, rho);
         let trial: Vec<f64> = (0..n).map(|i| (w[i] + d[i]).clamp(lo[i], hi[i])).collect();
         let tv = nlp.values(&trial);
         let tmerit = tv.f + rho * l1_infeasibility(&tv.c_eq, &tv.c_in);
         let mut ratio = if pred > 0.0 { (merit - tmerit) / pred } else { f64::NAN };
-        let mut accepted_point = None;
-        let mut soc = false;
         // 1e-12 relative: a predicted gain below round-off means the QP found no descent.
         let negligible = pred <= 1e-12 * (1.0 + merit.abs());
+        let mut accepted_point = None;
+        let mut soc = false;
         if !negligible && ratio >= 0.05 && tmerit.is_finite() {
-            accepted_point = Some((trial, tv));
-        } else if !negligible {
-            // Second-order correction: the same model with the constraint values at the
-            // trial point, shifted back by the linear part of the first step.
-            let mut ce: Vec<f64> = tv.c_eq.clone();
-            let mut jd = vec![0.0; ce.len()];
-            spmv(&jac.eq, d, &mut jd);
-            for (c, j) in ce.iter_mut().zip(&jd) {
-                *c -= j;
+            accepted_point = Some((trial.clone(), tv.clone()));
+        } else if !negligible && tmerit.is_finite() {
+            // Second-order correction (Nocedal & Wright eq. 18.57): a minimum-norm step back
+            // onto the linearised constraints, with the residuals of the trial point.
+            let mut rows: Vec<usize> = (0..m_eq).collect();
+            let mut rhs: Vec<f64> = tv.c_eq.clone();
+            for (r, c) in tv.c_in.iter().enumerate() {
+                if *c > 0.0 || qp.mu_in[r] > 0.0 {
+                    rows.push(m_eq + r);
+                    rhs.push(*c);
+                }
             }
-            let mut ci: Vec<f64> = tv.c_in.clone();
-            let mut jdi = vec![0.0; ci.len()];
-            spmv(&jac.ineq, d, &mut jdi);
-            for (c, j) in ci.iter_mut().zip(&jdi) {
-                *c -= j;
-            }
-            if let Some(q2) = solve_qp(n, &h, &jac, &ce, &ci, &w, &lo, &hi, delta, rho)? {
-                qp_iters += q2.iterations;
-                qp_secs += q2.seconds;
+            let frozen: Vec<bool> = (0..n)
+                .map(|i| trial[i] <= lo[i] + 1e-12 || trial[i] >= hi[i] - 1e-12)
+                .collect();
+            if let Some(dc) = min_norm_correction(n, &jac, m_eq, &rows, &rhs, &frozen) {
                 let trial2: Vec<f64> =
-                    (0..n).map(|i| (w[i] + q2.d[i]).clamp(lo[i], hi[i])).collect();
+                    (0..n).map(|i| (trial[i] + dc[i]).clamp(lo[i], hi[i])).collect();
                 let tv2 = nlp.values(&trial2);
                 let tmerit2 = tv2.f + rho * l1_infeasibility(&tv2.c_eq, &tv2.c_in);
                 let ratio2 = (merit - tmerit2) / pred;
@@ -600,7 +726,13 @@ pub fn solve(
                 }
             }
         }
-        qp_total += qp_secs;
+        // Per-stage model quality of the step taken (or of the first trial if rejected).
+        let ared_k: Vec<f64> = {
+            let tvals = accepted_point.as_ref().map_or(&tv, |(_, v)| v);
+            let after = merit_by_stage(nlp, tvals, rho);
+            merit_k.iter().zip(&after).map(|(a, b)| a - b).collect()
+        };
+        qp_total += qp.seconds;
         let accepted = accepted_point.is_some();
         if let Some((wn, _)) = accepted_point {
             w = wn;
@@ -644,14 +776,14 @@ pub fn solve(
             violation: violation(&vals),
             stationarity: stat,
             complementarity: compl,
-            trust_radius: delta,
+            trust_radius: delta_max,
             penalty: rho,
             ratio,
             step,
             accepted,
             soc,
-            qp_iterations: qp_iters,
-            qp_seconds: qp_secs,
+            qp_iterations: qp.iterations,
+            qp_seconds: qp.seconds,
         };
         observer(&entry);
         log.push(entry);
@@ -659,11 +791,83 @@ pub fn solve(
             status = SolveStatus::Converged;
             break;
         }
-        // Trust region and penalty updates.
-        if !accepted || ratio < 0.25 {
-            delta = 0.25 * step.max(s.trust_radius_min);
-        } else if ratio > 0.75 && step >= 0.9 * delta {
-            delta = (2.0 * delta).min(s.trust_radius_max);
+        // Trust-region updates, stage by stage.
+        if !negligible {
+            let global_good = accepted && ratio > 0.75;
+            let mut bad = vec![false; ns];
+            let mut any_bad = false;
+            if !global_good {
+                // Blame the fewest stages that carry half of the model's optimism (the
+                // positive part of predicted minus actual merit reduction), worst first.
+                let mut err: Vec<(usize, f64)> = (0..ns)
+                    .map(|k| (k, pred_k[k] - ared_k[k]))
+                    .filter(|(_, e)| *e > 0.0)
+                    .collect();
+                err.sort_by(|a, b| b.1.total_cmp(&a.1));
+                let total: f64 = err.iter().map(|(_, e)| e).sum();
+                let mut acc = 0.0;
+                for (k, e) in err {
+                    if acc >= 0.5 * total {
+                        break;
+                    }
+                    acc += e;
+                    // The defect of stage k couples k and k + 1: blame the neighbours.
+                    bad[k] = true;
+                    bad[(k + 1) % ns] = true;
+                    bad[(k + ns - 1) % ns] = true;
+                    any_bad = true;
+                }
+            }
+            let global_poor = !accepted || ratio < 0.25;
+            for k in 0..ns {
+                let limited = step_k[k] >= 0.9 * delta[k];
+                if bad[k] && global_poor {
+                    delta[k] = 0.5 * step_k[k].max(s.trust_radius_min).min(delta[k]);
+                } else if bad[k] {
+                    // Accepted with a fair ratio: hold the box of the stages at fault.
+                } else if global_poor && !any_bad {
+                    // No stage to blame: the classical rule, for the stages the box held.
+                    if limited {
+                        delta[k] *= 0.5;
+                    }
+                } else if limited && accepted && ratio > 0.25 {
+                    delta[k] = (2.0 * delta[k]).min(s.trust_radius_max);
+                }
+            }
+            // No stage falls far behind the largest box: a stage frozen by a tiny box would
+            // hold its KKT residual (and everything coupled to it) forever.
+            let dmax = delta.iter().fold(0.0f64, |m, v| m.max(*v));
+            for dk in delta.iter_mut() {
+                *dk = dk.max(1e-3 * dmax);
+            }
+            if std::env::var("PITWALL_SQP_DEBUG").is_ok() {
+                let nb = bad.iter().filter(|b| **b).count();
+                let dmin = delta.iter().fold(f64::INFINITY, |m, v| m.min(*v));
+                let nl = (0..ns).filter(|&k| step_k[k] >= 0.9 * delta[k]).count();
+                eprintln!("   blamed {nb}, min radius {dmin:.2e}, limited {nl}, pred {pred:.3e}");
+                let kw = (0..ns).max_by(|&a, &b| (pred_k[a] - ared_k[a]).total_cmp(&(pred_k[b] - ared_k[b]))).unwrap();
+                let mut gl = jac.grad.clone();
+                spmv_t(&jac.eq, &qp.lam_eq, &mut gl);
+                spmv_t(&jac.ineq, &qp.mu_in, &mut gl);
+                let ig = (0..n).filter(|&i| !(w[i] - lo[i] <= 1e-7 && gl[i] > 0.0 || hi[i] - w[i] <= 1e-7 && gl[i] < 0.0)).max_by(|&a, &b| gl[a].abs().total_cmp(&gl[b].abs())).unwrap();
+                let kg = ig / 7;
+                for (tag, k) in [("worst", kw), ("gradL", kg)] {
+                    let z: Vec<String> = (0..7).map(|j| format!("{:.3}", w[7 * k + j])).collect();
+                    let dz: Vec<String> = (0..7).map(|j| format!("{:.1e}", d[7 * k + j])).collect();
+                    let g: Vec<String> = (0..7).map(|j| format!("{:.1e}", gl[7 * k + j])).collect();
+                    let mus: Vec<String> = (0..4).map(|t| format!("{:.1e}", qp.mu_in.get(4 * k + t).copied().unwrap_or(0.0))).collect();
+                    let cin: Vec<String> = (0..4).map(|t| format!("{:.1e}", vals.c_in.get(4 * k + t).copied().unwrap_or(0.0))).collect();
+                    eprintln!("     {tag} stage {k}: e {:.2e} pred_k {:.2e} delta {:.1e} w [{}] d [{}] gL [{}] mu [{}] cin [{}]", pred_k[k] - ared_k[k], pred_k[k], delta[k], z.join(","), dz.join(","), g.join(","), mus.join(","), cin.join(","));
+                }
+                for k in 0..ns {
+                    let e = pred_k[k] - ared_k[k];
+                    if bad[k] && e > 0.05 * pred {
+                        let z: Vec<String> = (0..7).map(|j| format!("{:.3}", w[7 * k + j])).collect();
+                        let dz: Vec<String> = (0..7).map(|j| format!("{:.1e}", d[7 * k + j])).collect();
+                        eprintln!("     stage {k}: e {e:.2e} pred_k {:.2e} delta {:.1e} w [{}] d [{}]", pred_k[k], delta[k], z.join(","), dz.join(","));
+                    }
+                }
+            }
         }
         let lam_max = qp
             .lam_eq
@@ -671,7 +875,7 @@ pub fn solve(
             .chain(&qp.mu_in)
             .fold(0.0f64, |m, v| m.max(v.abs()));
         rho = rho.max(1.5 * lam_max);
-        if delta < s.trust_radius_min {
+        if delta.iter().all(|&dk| dk < s.trust_radius_min) {
             status = SolveStatus::Stalled;
             break;
         }
@@ -732,6 +936,7 @@ mod tests {
         fn values(&self, w: &[f64]) -> Values {
             Values {
                 f: (w[0] - 1.0).powi(2) + (w[1] - 2.0).powi(2),
+                f_stage: vec![(w[0] - 1.0).powi(2) + (w[1] - 2.0).powi(2)],
                 c_eq: vec![w[0] * w[0] + w[1] * w[1] - 1.0],
                 c_in: vec![w[0] - w[1] - 0.5],
             }
@@ -791,6 +996,7 @@ mod tests {
             fn values(&self, w: &[f64]) -> Values {
                 Values {
                     f: (w[0] - 2.0).powi(2) + (w[1] + 1.0).powi(2),
+                    f_stage: vec![(w[0] - 2.0).powi(2) + (w[1] + 1.0).powi(2)],
                     c_eq: vec![w[0] * w[0] + w[1] * w[1] - 1.0],
                     c_in: vec![w[0] - w[1] - 0.5],
                 }
