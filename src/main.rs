@@ -35,6 +35,8 @@ enum Command {
     Features(cli::features::Args),
     /// Identify the nominal model's parameters from recorded laps.
     Sysid(cli::sysid::Args),
+    /// Plan a lap: curvature-optimal line or time-optimal trajectory.
+    Plan(cli::plan::Args),
 }
 
 fn main() -> ExitCode {
@@ -48,6 +50,7 @@ fn main() -> ExitCode {
         Command::Residuals(a) => cli::residuals::run(a),
         Command::Features(a) => cli::features::run(a),
         Command::Sysid(a) => cli::sysid::run(a),
+        Command::Plan(a) => cli::plan::run(a),
     };
     cli::finish(result)
 }

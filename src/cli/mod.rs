@@ -8,6 +8,7 @@ pub mod query;
 pub mod residuals;
 pub mod sim;
 pub mod sysid;
+pub mod plan;
 
 use std::process::ExitCode;
 
