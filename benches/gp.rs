@@ -215,10 +215,10 @@ fn cholesky_rate(n: usize, reps: usize) -> Value {
 /// Hyperparameters handed over by the parent (from the section fitted on the same file), or
 /// fitted here.
 fn hyper_for(train: &Data) -> Vec<Hyperparameters> {
-    if let Ok(text) = std::env::var("PITWALL_BENCH_HYPER") {
-        if let Ok(h) = serde_json::from_str::<Vec<Hyperparameters>>(&text) {
-            return h;
-        }
+    if let Ok(text) = std::env::var("PITWALL_BENCH_HYPER")
+        && let Ok(h) = serde_json::from_str::<Vec<Hyperparameters>>(&text)
+    {
+        return h;
     }
     let (auto, _) = GpModel::fit(&train.x, &train.y, &names(), &GpConfig::default()).expect("fit");
     (0..2).map(|o| auto.hyperparameters(o)).collect()
@@ -294,7 +294,8 @@ fn cg20000(dir: &Path) -> Value {
     let train = read(&dir.join("train_n20000.csv"), false);
     let test = read(&dir.join("test_n2000.csv"), true);
     let hyper = hyper_for(&train);
-    let (auto, _) = GpModel::condition(&train.x, &train.y, &names(), &hyper, &GpConfig::default()).expect("cg");
+    let (auto, _) =
+        GpModel::condition(&train.x, &train.y, &names(), &hyper, &GpConfig::default()).expect("cg");
     let dense_cfg = GpConfig {
         solver: Solver::Cholesky,
         ..GpConfig::default()
@@ -369,8 +370,8 @@ fn generate(n: usize, seed: u64) -> Data {
     }
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut randn = || Distribution::<f64>::sample(&StandardNormal, &mut rng);
-    let mut x = vec![Vec::with_capacity(n); 3];
-    let mut y = vec![Vec::with_capacity(n); 2];
+    let mut x: Vec<Vec<f64>> = (0..3).map(|_| Vec::with_capacity(n)).collect();
+    let mut y: Vec<Vec<f64>> = (0..2).map(|_| Vec::with_capacity(n)).collect();
     for _ in 0..n {
         let e = [randn(), randn(), randn()];
         let z: Vec<f64> = (0..3)
@@ -517,7 +518,16 @@ fn main() {
             "cg20000" => res.get("n20000"),
             _ => None,
         };
-        let hyper = from.map(|r| Value::Array(r["hyper"].as_array().unwrap().iter().map(|h| h["hyperparameters"].clone()).collect()));
+        let hyper = from.map(|r| {
+            Value::Array(
+                r["hyper"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|h| h["hyperparameters"].clone())
+                    .collect(),
+            )
+        });
         let v = child(s, hyper.as_ref());
         res.insert(s.to_string(), v);
     }

@@ -9,9 +9,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use pitwall::plan::compensation::FnCompensation;
-use pitwall::plan::{
-    self, IterationLog, Plan, PlanConfig, Start, StagePoint, ZeroCompensation,
-};
+use pitwall::plan::{self, IterationLog, Plan, PlanConfig, StagePoint, Start, ZeroCompensation};
 use pitwall::track::Track;
 use pitwall::vehicle::VehicleParams;
 
@@ -151,7 +149,11 @@ fn main() {
         let (tc, tt) = match tum {
             Some(t) => (
                 format!("{:.2} / {:.0}", t.1, t.2),
-                if t.3.is_nan() { "-".to_string() } else { format!("{:.2} / {:.0}", t.3, t.4) },
+                if t.3.is_nan() {
+                    "-".to_string()
+                } else {
+                    format!("{:.2} / {:.0}", t.3, t.4)
+                },
             ),
             None => ("-".into(), "-".into()),
         };
@@ -167,7 +169,11 @@ fn main() {
             r.status,
             r.violation,
             r.kkt,
-            if r.time_lap <= r.curv_lap { "yes" } else { "NO" },
+            if r.time_lap <= r.curv_lap {
+                "yes"
+            } else {
+                "NO"
+            },
             tc,
             tt
         );

@@ -30,6 +30,8 @@
 #![warn(missing_docs)]
 // Numeric code indexes several arrays with one loop counter; iterator chains would hide that.
 #![allow(clippy::needless_range_loop)]
+// `!(x > 0.0)` is the deliberate idiom that also rejects NaN when validating inputs.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 pub mod artefact;
 pub mod diagnose;

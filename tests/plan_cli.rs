@@ -43,45 +43,91 @@ fn curvature_then_time_then_single_warm_step() {
     let t = track.to_str().unwrap();
     let curv = dir.path().join("curv.parquet");
     let o = pitwall(&[
-        "plan", "--track", t, "--mode", "curvature", "--out", curv.to_str().unwrap(), "--json",
+        "plan",
+        "--track",
+        t,
+        "--mode",
+        "curvature",
+        "--out",
+        curv.to_str().unwrap(),
+        "--json",
     ]);
     assert!(o.status.success(), "{}", show(&o));
     let jc = json(&o);
-    for key in ["lap_time_s", "solve_seconds", "converged", "max_constraint_violation"] {
+    for key in [
+        "lap_time_s",
+        "solve_seconds",
+        "converged",
+        "max_constraint_violation",
+    ] {
         assert!(jc.get(key).is_some(), "missing `{key}`: {jc}");
     }
     assert!(curv.exists());
 
     let time = dir.path().join("time.parquet");
-    let o = pitwall(&["plan", "--track", t, "--mode", "time", "--out", time.to_str().unwrap(), "--json"]);
+    let o = pitwall(&[
+        "plan",
+        "--track",
+        t,
+        "--mode",
+        "time",
+        "--out",
+        time.to_str().unwrap(),
+        "--json",
+    ]);
     assert!(o.status.success(), "{}", show(&o));
     let jt = json(&o);
     assert_eq!(jt["converged"], true, "{jt}");
     assert_eq!(jt["status"], "converged", "{jt}");
-    let (lt, lc) = (jt["lap_time_s"].as_f64().unwrap(), jc["lap_time_s"].as_f64().unwrap());
-    assert!(lt < lc, "time-optimal {lt} s slower than curvature-optimal {lc} s");
+    let (lt, lc) = (
+        jt["lap_time_s"].as_f64().unwrap(),
+        jc["lap_time_s"].as_f64().unwrap(),
+    );
+    assert!(
+        lt < lc,
+        "time-optimal {lt} s slower than curvature-optimal {lc} s"
+    );
     // Converged means the dynamics hold to the SQP's feasibility tolerance (1e-6, scaled).
-    assert!(jt["max_constraint_violation"].as_f64().unwrap() <= 1e-6, "{jt}");
+    assert!(
+        jt["max_constraint_violation"].as_f64().unwrap() <= 1e-6,
+        "{jt}"
+    );
 
     // The plan file is readable and self-describing.
     let plan = pitwall::plan::Plan::load(&time).unwrap();
     assert_eq!(plan.summary.lap_time_s, lt);
     let (header, _) = pitwall::plan::io::read(&time).unwrap();
     assert_eq!(header.schema, "pitwall.plan");
-    assert!(header.inputs.iter().any(|i| i.path == t && !i.sha256.is_empty()));
+    assert!(
+        header
+            .inputs
+            .iter()
+            .any(|i| i.path == t && !i.sha256.is_empty())
+    );
 
     // One warm step from the converged plan: still converged or a flagged step limit.
     let warm = dir.path().join("warm.parquet");
     let o = pitwall(&[
-        "plan", "--track", t, "--warm", time.to_str().unwrap(), "--steps", "1", "--out",
-        warm.to_str().unwrap(), "--json",
+        "plan",
+        "--track",
+        t,
+        "--warm",
+        time.to_str().unwrap(),
+        "--steps",
+        "1",
+        "--out",
+        warm.to_str().unwrap(),
+        "--json",
     ]);
     assert!(o.status.success(), "{}", show(&o));
     let jw = json(&o);
     assert!(jw["iterations"].as_u64().unwrap() <= 1, "{jw}");
     let lw = jw["lap_time_s"].as_f64().unwrap();
     // 1e-6 relative: a converged start moves by at most the solver's tolerance.
-    assert!((lw - lt).abs() < 1e-6 * lt, "warm step moved the lap time: {lw} vs {lt}");
+    assert!(
+        (lw - lt).abs() < 1e-6 * lt,
+        "warm step moved the lap time: {lw} vs {lt}"
+    );
 }
 
 #[test]
@@ -96,7 +142,10 @@ fn bad_inputs_fail_with_a_message_and_no_output() {
     let o = pitwall(&["plan", "--track", t, "--mode", "curvature", "--out", o_str]);
     assert_eq!(o.status.code(), Some(2), "{}", show(&o));
     let err = String::from_utf8_lossy(&o.stderr);
-    assert!(err.contains("too narrow") && err.contains("--margin-m"), "{err}");
+    assert!(
+        err.contains("too narrow") && err.contains("--margin-m"),
+        "{err}"
+    );
 
     let o = pitwall(&["plan", "--track", "/nonexistent/track.csv", "--out", o_str]);
     assert_eq!(o.status.code(), Some(2), "{}", show(&o));
@@ -104,25 +153,56 @@ fn bad_inputs_fail_with_a_message_and_no_output() {
 
     let wide = write_circle(dir.path(), "wide.csv", 50.0, 5.0);
     let w = wide.to_str().unwrap();
-    let o = pitwall(&["plan", "--track", w, "--mode", "curvature", "--gp", "x.gp", "--out", o_str]);
+    let o = pitwall(&[
+        "plan",
+        "--track",
+        w,
+        "--mode",
+        "curvature",
+        "--gp",
+        "x.gp",
+        "--out",
+        o_str,
+    ]);
     assert_eq!(o.status.code(), Some(2), "{}", show(&o));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--mode time"));
 
     let o = pitwall(&["plan", "--track", w, "--ds", "100", "--out", o_str]);
     assert_eq!(o.status.code(), Some(2), "{}", show(&o));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("ds"), "{}", show(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("ds"),
+        "{}",
+        show(&o)
+    );
 
     // A warm start from another track is refused.
     let small = write_circle(dir.path(), "small.csv", 40.0, 5.0);
     let plan_small = dir.path().join("small.parquet");
     let o = pitwall(&[
-        "plan", "--track", small.to_str().unwrap(), "--mode", "curvature", "--out",
+        "plan",
+        "--track",
+        small.to_str().unwrap(),
+        "--mode",
+        "curvature",
+        "--out",
         plan_small.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", show(&o));
-    let o = pitwall(&["plan", "--track", w, "--warm", plan_small.to_str().unwrap(), "--out", o_str]);
+    let o = pitwall(&[
+        "plan",
+        "--track",
+        w,
+        "--warm",
+        plan_small.to_str().unwrap(),
+        "--out",
+        o_str,
+    ]);
     assert_eq!(o.status.code(), Some(2), "{}", show(&o));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("same track"), "{}", show(&o));
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("same track"),
+        "{}",
+        show(&o)
+    );
 
     // A warm start that is not a plan file.
     let o = pitwall(&["plan", "--track", w, "--warm", t, "--out", o_str]);
@@ -136,8 +216,14 @@ fn iteration_limit_is_flagged_and_the_best_point_written() {
     let track = write_circle(dir.path(), "circle.csv", 50.0, 5.0);
     let out = dir.path().join("short.parquet");
     let o = pitwall(&[
-        "plan", "--track", track.to_str().unwrap(), "--max-iter", "2", "--out",
-        out.to_str().unwrap(), "--json",
+        "plan",
+        "--track",
+        track.to_str().unwrap(),
+        "--max-iter",
+        "2",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
     ]);
     // Ran, but the solve did not converge: exit 1, the file written and flagged.
     assert_eq!(o.status.code(), Some(1), "{}", show(&o));

@@ -4,11 +4,11 @@ pub mod features;
 pub mod gp;
 pub mod info;
 pub mod ingest;
+pub mod plan;
 pub mod query;
 pub mod residuals;
 pub mod sim;
 pub mod sysid;
-pub mod plan;
 
 use std::process::ExitCode;
 

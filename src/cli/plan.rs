@@ -61,7 +61,10 @@ pub struct Args {
 /// Loads the GP compensation of the planning model.
 fn load_compensation(path: &std::path::Path) -> anyhow::Result<Box<dyn PlanCompensation>> {
     // Filled in when the gp module lands (branch `gp`).
-    bail!("{}: GP compensation is not available in this build yet", path.display())
+    bail!(
+        "{}: GP compensation is not available in this build yet",
+        path.display()
+    )
 }
 
 /// Runs `pitwall plan`.
@@ -96,7 +99,8 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     };
     let warm = match &args.warm {
         Some(p) => Some(
-            plan::Plan::load(p).with_context(|| format!("reading warm-start plan {}", p.display()))?,
+            plan::Plan::load(p)
+                .with_context(|| format!("reading warm-start plan {}", p.display()))?,
         ),
         None => None,
     };

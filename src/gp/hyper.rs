@@ -192,10 +192,10 @@ struct LmlProblem<'a> {
 
 impl LmlProblem<'_> {
     fn eval(&self, theta: &[f64]) -> Result<(f64, Vec<f64>), argmin::core::Error> {
-        if let Some((t, c, g)) = &self.track.lock().expect("not poisoned").last {
-            if t == theta {
-                return Ok((*c, g.clone()));
-            }
+        if let Some((t, c, g)) = &self.track.lock().expect("not poisoned").last
+            && t == theta
+        {
+            return Ok((*c, g.clone()));
         }
         // exp(±40) already means a length scale of 1e17 or a variance of 1e35: the line
         // search has left every useful region.
@@ -400,7 +400,10 @@ fn fd_hessian(x: &Points, y: &[f64], theta: &[f64], config: &GpConfig) -> Option
 /// identity until it is positive definite (Levenberg), so that `-x` is a descent direction.
 fn solve_shifted(h: &[f64], b: &[f64]) -> Vec<f64> {
     let p = b.len();
-    let scale = (0..p).map(|i| h[i * p + i].abs()).fold(0.0, f64::max).max(1e-12);
+    let scale = (0..p)
+        .map(|i| h[i * p + i].abs())
+        .fold(0.0, f64::max)
+        .max(1e-12);
     let mut shift = 0.0;
     loop {
         let mut a: Vec<f64> = h.to_vec();
@@ -413,7 +416,11 @@ fn solve_shifted(h: &[f64], b: &[f64]) -> Vec<f64> {
             super::posterior::solve_llt_in_place(&a, p, &mut x, Par::Seq);
             return x;
         }
-        shift = if shift == 0.0 { 1e-6 * scale } else { shift * 10.0 };
+        shift = if shift == 0.0 {
+            1e-6 * scale
+        } else {
+            shift * 10.0
+        };
     }
 }
 
@@ -474,11 +481,11 @@ fn newton_polish(
             let mut accepted = None;
             for _ in 0..8 {
                 let trial: Vec<f64> = theta.iter().zip(&step).map(|(a, s)| a + t * s).collect();
-                if let Ok((c2, g2)) = problem.eval(&trial) {
-                    if c2 <= c - 1e-4 * t * decrement {
-                        accepted = Some((trial, c2, g2));
-                        break;
-                    }
+                if let Ok((c2, g2)) = problem.eval(&trial)
+                    && c2 <= c - 1e-4 * t * decrement
+                {
+                    accepted = Some((trial, c2, g2));
+                    break;
                 }
                 t *= 0.5;
             }
@@ -490,7 +497,9 @@ fn newton_polish(
             let s_: Vec<f64> = trial.iter().zip(&theta).map(|(a, b)| a - b).collect();
             let v: Vec<f64> = g2.iter().zip(&g).map(|(a, b)| a - b).collect();
             let sv = dot(&s_, &v);
-            let hs: Vec<f64> = (0..p).map(|i| (0..p).map(|k| h[i * p + k] * s_[k]).sum()).collect();
+            let hs: Vec<f64> = (0..p)
+                .map(|i| (0..p).map(|k| h[i * p + k] * s_[k]).sum())
+                .collect();
             let shs = dot(&s_, &hs);
             if sv > 1e-12 * dot(&s_, &s_).sqrt() * dot(&v, &v).sqrt() && shs > 0.0 {
                 for i in 0..p {
@@ -614,7 +623,9 @@ pub(crate) fn fit(
                 .map(|b| b.0.clone())
                 .expect("stage 0 produced a best point");
             let par = Par::rayon(0);
-            let newton = hessian.as_ref().map(|h| newton_polish(&xk, &yk, &from, h, config, par));
+            let newton = hessian
+                .as_ref()
+                .map(|h| newton_polish(&xk, &yk, &from, h, config, par));
             match newton {
                 Some((run, h)) if run.converged => {
                     hessian = Some(h);
@@ -626,8 +637,16 @@ pub(crate) fn fit(
                         .as_ref()
                         .and_then(|(r, _)| r.outcome.theta.clone())
                         .unwrap_or(from);
-                    let mut runs: Vec<RunOutcome> = other.map(|(r, _)| r.outcome).into_iter().collect();
-                    runs.push(run_lbfgs(&xk, &yk, &start, config, config.max_iters_polish, par));
+                    let mut runs: Vec<RunOutcome> =
+                        other.map(|(r, _)| r.outcome).into_iter().collect();
+                    runs.push(run_lbfgs(
+                        &xk,
+                        &yk,
+                        &start,
+                        config,
+                        config.max_iters_polish,
+                        par,
+                    ));
                     runs
                 }
             }
@@ -650,11 +669,12 @@ pub(crate) fn fit(
             seconds: ts.elapsed().as_secs_f64(),
             starts: runs.into_iter().map(|r| r.report).collect(),
         });
-        if k == 0 && sizes.len() > 1 {
-            if let Some(b) = &stage_best {
-                hessian = fd_hessian(&xk, &yk, &b.0, config);
-                evaluations += 2 * b.0.len();
-            }
+        if k == 0
+            && sizes.len() > 1
+            && let Some(b) = &stage_best
+        {
+            hessian = fd_hessian(&xk, &yk, &b.0, config);
+            evaluations += 2 * b.0.len();
         }
         match stage_best {
             Some(b) => best = Some(b),

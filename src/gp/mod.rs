@@ -986,7 +986,7 @@ mod tests {
             &[vec![0.5]],
             &[vec![2.0]],
             &GpNames::new(&["x"], &["y"]),
-            &[h.clone()],
+            std::slice::from_ref(&h),
             &config,
         )
         .unwrap();

@@ -137,7 +137,10 @@ impl ProcessConfig {
                 self.rate_hz
             )));
         }
-        if self.sg_window % 2 == 0 || self.sg_window < self.sg_order + 2 || self.sg_window > 1001 {
+        if self.sg_window.is_multiple_of(2)
+            || self.sg_window < self.sg_order + 2
+            || self.sg_window > 1001
+        {
             return Err(LogError::Config(format!(
                 "--sg-window {}: pass an odd window of at least sg-order + 2 = {} samples",
                 self.sg_window,

@@ -348,12 +348,12 @@ float32 jerk
 pub fn bag_files(dir: &Path) -> Result<Vec<PathBuf>, LogError> {
     let meta = dir.join("metadata.yaml");
     let mut extra = String::new();
-    if let Ok(text) = std::fs::read_to_string(&meta) {
-        if text.contains("storage_identifier: sqlite3") {
-            extra = " (metadata.yaml says sqlite3 storage: convert it with `ros2 bag convert` to \
+    if let Ok(text) = std::fs::read_to_string(&meta)
+        && text.contains("storage_identifier: sqlite3")
+    {
+        extra = " (metadata.yaml says sqlite3 storage: convert it with `ros2 bag convert` to \
                      storage `mcap`)"
-                .into();
-        }
+            .into();
     }
     let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
         .map_err(|e| LogError::io(dir, e))?

@@ -355,13 +355,13 @@ impl LapTable {
             .copied()
             .collect();
         for name in df.get_column_names().iter().map(|s| s.as_str()) {
-            if !known.contains(&name) {
-                if let Ok(v) = f64col(name) {
-                    t.extra.push(ExtraColumn {
-                        name: name.to_string(),
-                        values: v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect(),
-                    });
-                }
+            if !known.contains(&name)
+                && let Ok(v) = f64col(name)
+            {
+                t.extra.push(ExtraColumn {
+                    name: name.to_string(),
+                    values: v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect(),
+                });
             }
         }
         Ok(t)

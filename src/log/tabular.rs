@@ -177,12 +177,12 @@ fn check_conversion(c: &Conversion, name: &str, top: bool) -> Result<(), String>
             "`{name}`: give exactly one of `column`, `sum`, `derivative_of`"
         ));
     }
-    if let Some(u) = &c.unit {
-        if unit_factor(u).is_none() {
-            return Err(format!(
-                "`{name}`: unknown unit `{u}` (known: rad, deg, deg/s, m, km, m/s, km/h, mph, percent, s, ms, us, ns, g)"
-            ));
-        }
+    if let Some(u) = &c.unit
+        && unit_factor(u).is_none()
+    {
+        return Err(format!(
+            "`{name}`: unknown unit `{u}` (known: rad, deg, deg/s, m, km, m/s, km/h, mph, percent, s, ms, us, ns, g)"
+        ));
     }
     if let Some(terms) = &c.sum {
         if !top {
@@ -195,10 +195,10 @@ fn check_conversion(c: &Conversion, name: &str, top: bool) -> Result<(), String>
             check_conversion(t, name, false)?;
         }
     }
-    if let Some(w) = c.window_s {
-        if !(w > 0.0) {
-            return Err(format!("`{name}`: window_s must be positive"));
-        }
+    if let Some(w) = c.window_s
+        && !(w > 0.0)
+    {
+        return Err(format!("`{name}`: window_s must be positive"));
     }
     Ok(())
 }
@@ -374,14 +374,14 @@ impl Ctx<'_> {
             fix: "fix the column name in the column map (--columns)".into(),
         })?;
         let dtype = self.df.column(name).map(|c| c.dtype().clone()).ok();
-        if let Some(i) = v.iter().position(Option::is_none) {
-            if matches!(dtype, Some(DataType::String)) {
-                return Err(LogError::Decode {
-                    path: self.path.to_path_buf(),
-                    what: format!("column `{name}` (signal `{signal}`)"),
-                    message: format!("row {} is not a number: make the column numeric", i + 1),
-                });
-            }
+        if let Some(i) = v.iter().position(Option::is_none)
+            && matches!(dtype, Some(DataType::String))
+        {
+            return Err(LogError::Decode {
+                path: self.path.to_path_buf(),
+                what: format!("column `{name}` (signal `{signal}`)"),
+                message: format!("row {} is not a number: make the column numeric", i + 1),
+            });
         }
         self.used.push(name.to_string());
         // Empty cells are missing values: NaN, reported by the finiteness check if required.
@@ -562,13 +562,14 @@ fn frame_to_log(
                 .column(name)
                 .map(|c| c.dtype().is_primitive_numeric())
                 .unwrap_or(false);
-            if !taken && numeric {
-                if let Some(v) = column_f64(path, df, name)? {
-                    extra.push(ExtraColumn {
-                        name: name.to_string(),
-                        values: v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect(),
-                    });
-                }
+            if !taken
+                && numeric
+                && let Some(v) = column_f64(path, df, name)?
+            {
+                extra.push(ExtraColumn {
+                    name: name.to_string(),
+                    values: v.into_iter().map(|x| x.unwrap_or(f64::NAN)).collect(),
+                });
             }
         }
     }

@@ -90,7 +90,10 @@ mod tests {
             x: [30.0, 0.5, 0.2, 0.01, -1.0],
             u: [0.05, 2.0],
         };
-        assert_eq!(ZeroCompensation.offsets(&[p, p]).unwrap(), vec![[0.0; 2]; 2]);
+        assert_eq!(
+            ZeroCompensation.offsets(&[p, p]).unwrap(),
+            vec![[0.0; 2]; 2]
+        );
         assert_eq!(feature_value("vy", &p), Some(0.5));
         assert_eq!(feature_value("yaw_rate", &p), Some(0.2));
         assert_eq!(feature_value("steer", &p), Some(0.05));

@@ -39,7 +39,9 @@ pub enum PlanError {
         margin_m: f64,
     },
     /// The track is too short for the grid.
-    #[error("track `{track}` is {length_m:.1} m long: with ds = {ds_m} m that is {stages} stages; need at least {min}: lower `--ds`")]
+    #[error(
+        "track `{track}` is {length_m:.1} m long: with ds = {ds_m} m that is {stages} stages; need at least {min}: lower `--ds`"
+    )]
     TooFewStages {
         /// Track name.
         track: String,

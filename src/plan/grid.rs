@@ -41,12 +41,7 @@ impl Grid {
     /// Samples `track` every about `ds_m`, with corridor half-width reduction `half_car_m`
     /// (chassis half-width plus margin). `chassis_m` and `margin_m` only name the parts in
     /// the error message.
-    pub fn new(
-        track: &Track,
-        ds_m: f64,
-        chassis_m: f64,
-        margin_m: f64,
-    ) -> Result<Self, PlanError> {
+    pub fn new(track: &Track, ds_m: f64, chassis_m: f64, margin_m: f64) -> Result<Self, PlanError> {
         let length_m = track.length_m();
         let n = (length_m / ds_m).round() as usize;
         if n < MIN_STAGES {

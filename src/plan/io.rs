@@ -54,7 +54,10 @@ fn format_err(path: &Path, message: impl std::fmt::Display) -> PlanError {
 
 /// Writes `plan` to `path` atomically with `header` (its schema must be `pitwall.plan`).
 pub fn write(path: &Path, plan: &Plan, header: &Header) -> Result<(), PlanError> {
-    assert_eq!(header.schema, PLAN_SCHEMA, "plan files carry the plan schema");
+    assert_eq!(
+        header.schema, PLAN_SCHEMA,
+        "plan files carry the plan schema"
+    );
     let cols: Vec<Column> = columns(plan)
         .iter()
         .map(|(name, v)| Column::new((*name).into(), v.as_slice()))
@@ -102,13 +105,12 @@ pub fn read(path: &Path) -> Result<(Header, Plan), PlanError> {
     let header: Header = serde_json::from_str(&header_text)
         .map_err(|e| format_err(path, format!("bad pitwall header: {e}")))?;
     header.check(path, PLAN_SCHEMA, PLAN_VERSION)?;
-    let summary: PlanSummary = serde_json::from_str(&kv(SUMMARY_KEY).ok_or_else(|| {
-        PlanError::BadPlanFile {
+    let summary: PlanSummary =
+        serde_json::from_str(&kv(SUMMARY_KEY).ok_or_else(|| PlanError::BadPlanFile {
             path: path.to_path_buf(),
             message: format!("no `{SUMMARY_KEY}` metadata: re-create the plan with `pitwall plan`"),
-        }
-    })?)
-    .map_err(|e| format_err(path, format!("bad plan summary: {e}")))?;
+        })?)
+        .map_err(|e| format_err(path, format!("bad plan summary: {e}")))?;
     let log = kv(LOG_KEY)
         .and_then(|t| serde_json::from_str(&t).ok())
         .unwrap_or_default();
@@ -125,7 +127,9 @@ pub fn read(path: &Path) -> Result<(Header, Plan), PlanError> {
                     .join(", ")
             ),
         })?;
-        let c = c.cast(&DataType::Float64).map_err(|e| format_err(path, e))?;
+        let c = c
+            .cast(&DataType::Float64)
+            .map_err(|e| format_err(path, e))?;
         let v: Vec<f64> = c
             .f64()
             .map_err(|e| format_err(path, e))?
@@ -165,7 +169,10 @@ pub fn read(path: &Path) -> Result<(Header, Plan), PlanError> {
         message,
     };
     if plan.len() < 2 {
-        return Err(bad(format!("{} rows; a plan has at least 2 stages", plan.len())));
+        return Err(bad(format!(
+            "{} rows; a plan has at least 2 stages",
+            plan.len()
+        )));
     }
     if plan.s_m.windows(2).any(|w| w[1] <= w[0])
         || plan.s_m[plan.len() - 1] >= plan.summary.track_length_m
@@ -174,7 +181,8 @@ pub fn read(path: &Path) -> Result<(Header, Plan), PlanError> {
             "column `s` must increase strictly within [0, track_length_m)".into(),
         ));
     }
-    if plan.t_s.windows(2).any(|w| w[1] <= w[0]) || plan.summary.lap_time_s <= plan.t_s[plan.len() - 1]
+    if plan.t_s.windows(2).any(|w| w[1] <= w[0])
+        || plan.summary.lap_time_s <= plan.t_s[plan.len() - 1]
     {
         return Err(bad(
             "column `t` must increase strictly and end before the lap time".into(),

@@ -100,7 +100,11 @@ pub fn alpha_peak(b: f64, c: f64, e: f64) -> f64 {
     }
     for _ in 0..100 {
         let mid = 0.5 * (lo + hi);
-        if phi(mid) < target { lo = mid } else { hi = mid }
+        if phi(mid) < target {
+            lo = mid
+        } else {
+            hi = mid
+        }
     }
     0.5 * (lo + hi)
 }

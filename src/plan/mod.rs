@@ -387,7 +387,9 @@ fn assemble(
 ) -> Plan {
     let n = grid.n();
     let h = grid.h_m;
-    let dt: Vec<f64> = (0..n).map(|k| 0.5 * h * (tau[k] + tau[(k + 1) % n])).collect();
+    let dt: Vec<f64> = (0..n)
+        .map(|k| 0.5 * h * (tau[k] + tau[(k + 1) % n]))
+        .collect();
     let mut t = Vec::with_capacity(n);
     let mut acc = 0.0;
     for &d in &dt {
@@ -459,7 +461,11 @@ pub fn plan_curvature(
     curvature_on_grid(&grid, &pv, config)
 }
 
-fn curvature_on_grid(grid: &Grid, pv: &PlanVehicle, config: &PlanConfig) -> Result<Plan, PlanError> {
+fn curvature_on_grid(
+    grid: &Grid,
+    pv: &PlanVehicle,
+    config: &PlanConfig,
+) -> Result<Plan, PlanError> {
     let start = std::time::Instant::now();
     let n = grid.n();
     let path = curvature::min_curvature_path(grid, &config.curvature)?;
@@ -468,10 +474,10 @@ fn curvature_on_grid(grid: &Grid, pv: &PlanVehicle, config: &PlanConfig) -> Resu
     for k in 0..n {
         let ss = speed_profile::max_steady_speed(pv, path.kappa_1_m[k], grid.grade_rad[k], v_top)
             .ok_or(PlanError::NoSteadyState {
-                s_m: grid.s_m[k],
-                kappa_1_m: path.kappa_1_m[k],
-                vx_min_m_s: pv.vx_min_m_s,
-            })?;
+            s_m: grid.s_m[k],
+            kappa_1_m: path.kappa_1_m[k],
+            vx_min_m_s: pv.vx_min_m_s,
+        })?;
         limit.push(ss);
     }
     let v_lim: Vec<f64> = limit.iter().map(|s| s.vx).collect();
@@ -479,12 +485,20 @@ fn curvature_on_grid(grid: &Grid, pv: &PlanVehicle, config: &PlanConfig) -> Resu
     let mut x = Vec::with_capacity(n);
     let mut u = Vec::with_capacity(n);
     for k in 0..n {
-        let ss = speed_profile::steady_state(pv, path.kappa_1_m[k], grid.grade_rad[k], v[k], Some(&limit[k]))
-            .or_else(|| speed_profile::steady_state(pv, path.kappa_1_m[k], grid.grade_rad[k], v[k], None))
-            .unwrap_or(speed_profile::SteadyState {
-                vx: v[k],
-                ..limit[k]
-            });
+        let ss = speed_profile::steady_state(
+            pv,
+            path.kappa_1_m[k],
+            grid.grade_rad[k],
+            v[k],
+            Some(&limit[k]),
+        )
+        .or_else(|| {
+            speed_profile::steady_state(pv, path.kappa_1_m[k], grid.grade_rad[k], v[k], None)
+        })
+        .unwrap_or(speed_profile::SteadyState {
+            vx: v[k],
+            ..limit[k]
+        });
         let k1 = (k + 1) % n;
         // Command: hold the speed in the corner plus the change to the next stage.
         let dv = (v[k1] * v[k1] - v[k] * v[k]) / (2.0 * path.seg_m[k]);
@@ -576,7 +590,13 @@ pub fn plan_time(
     let comp = compensation.offsets(&stages)?;
     let start_tau: Vec<f64> = (0..n).map(|k| tau_of(grid.kappa[k], &xs[k])).collect();
     let start_lap = grid.h_m * start_tau.iter().sum::<f64>();
-    let problem = TimeProblem::new(&pv, &grid, comp.clone(), config.rate_weight, config.slip_limit);
+    let problem = TimeProblem::new(
+        &pv,
+        &grid,
+        comp.clone(),
+        config.rate_weight,
+        config.slip_limit,
+    );
     let w0 = problem.pack(&xs, &us);
     let r = sqp::solve(&problem, &w0, &config.sqp, max_steps, observer)?;
     let (x, u) = problem.unpack(&r.w);

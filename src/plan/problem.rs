@@ -222,7 +222,10 @@ impl<'a> TimeProblem<'a> {
             grade: self.grid.grade_rad[k],
         };
         let x = [z[0], z[1], z[2], z[3], z[4], self.grid.s_m[k]];
-        let mut f = self.pv.model.derivatives(&self.p_f64, &road, &x, &[z[5], z[6]]);
+        let mut f = self
+            .pv
+            .model
+            .derivatives(&self.p_f64, &road, &x, &[z[5], z[6]]);
         f[1] += self.comp[k][0];
         f[2] += self.comp[k][1];
         f
@@ -233,7 +236,12 @@ impl<'a> TimeProblem<'a> {
     }
 
     /// Stage function: `g = dx/ds`, `tau = 1/s'`, and the stage inequalities, at physical `z`.
-    fn stage<T: DualNum<f64> + Copy>(&self, k: usize, z: &[T; NZ], p: &ModelParams<T>) -> StageOut<T> {
+    fn stage<T: DualNum<f64> + Copy>(
+        &self,
+        k: usize,
+        z: &[T; NZ],
+        p: &ModelParams<T>,
+    ) -> StageOut<T> {
         let road = ConstantRoad {
             kappa: self.grid.kappa[k],
             grade: self.grid.grade_rad[k],
@@ -330,7 +338,8 @@ impl Nlp for TimeProblem<'_> {
             f_stage[k] += h * outs[k].tau;
             for i in 0..NX {
                 c_eq.push(
-                    w[NZ * k1 + i] - w[NZ * k + i]
+                    w[NZ * k1 + i]
+                        - w[NZ * k + i]
                         - 0.5 * h * (outs[k].g[i] + outs[k1].g[i]) / SCALE[i],
                 );
             }
@@ -403,7 +412,9 @@ impl Nlp for TimeProblem<'_> {
             }
             for i in 0..NX {
                 let row = NX * k + i;
-                c_eq.push(w[NZ * k1 + i] - w[NZ * k + i] - 0.5 * h * (g[k][i] + g[k1][i]) / SCALE[i]);
+                c_eq.push(
+                    w[NZ * k1 + i] - w[NZ * k + i] - 0.5 * h * (g[k][i] + g[k1][i]) / SCALE[i],
+                );
                 for j in 0..NZ {
                     let mut a = -0.5 * h * dg[k][i][j] / SCALE[i];
                     if i == j {
@@ -464,10 +475,16 @@ impl Nlp for TimeProblem<'_> {
             let km = (k + n - 1) % n;
             // Stage k enters defect k (as the left end) and defect k-1 (as the right end),
             // both with weight -h/2 / S_i on g_k,i.
-            let wg: [f64; NX] =
-                std::array::from_fn(|i| -0.5 * h * (lam_eq[NX * k + i] + lam_eq[NX * km + i]) / SCALE[i]);
-            let mu: [f64; MAX_INEQ] =
-                std::array::from_fn(|t| if t < self.n_in { mu_in[self.n_in * k + t] } else { 0.0 });
+            let wg: [f64; NX] = std::array::from_fn(|i| {
+                -0.5 * h * (lam_eq[NX * k + i] + lam_eq[NX * km + i]) / SCALE[i]
+            });
+            let mu: [f64; MAX_INEQ] = std::array::from_fn(|t| {
+                if t < self.n_in {
+                    mu_in[self.n_in * k + t]
+                } else {
+                    0.0
+                }
+            });
             let z = SVector::<f64, NZ>::from(self.z_of(w, k));
             let (_, _, hess) = hessian(
                 |zd: SVector<Dual2SVec64<NZ>, NZ>| {

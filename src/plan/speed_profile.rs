@@ -273,7 +273,9 @@ mod tests {
         let kappa = 1.0 / 80.0;
         let ss = steady_state(&pv, kappa, 0.0, 25.0, None).expect("25 m/s on R = 80 m");
         let x = [ss.vx, ss.vy, ss.yaw_rate, 0.0, 0.0, 0.0];
-        let f = pv.model.f(&ConstantRoad::default(), &x, &[ss.steer, ss.a_x]);
+        let f = pv
+            .model
+            .f(&ConstantRoad::default(), &x, &[ss.steer, ss.a_x]);
         for (i, fi) in f.iter().take(3).enumerate() {
             // 1e-9: Newton stops at 1e-10 on these residuals.
             assert!(fi.abs() < 1e-9, "f[{i}] = {fi}");
@@ -295,7 +297,10 @@ mod tests {
             let ay = ss.vx * ss.yaw_rate;
             let mu_g = 1.5 * G_M_S2;
             // Within 3 % below mu g: cos(steer) ~ 0.998 and drag/steer losses in the circle.
-            assert!(ay <= mu_g * (1.0 + 1e-9) && ay > 0.97 * mu_g, "R {radius}: a_y {ay}");
+            assert!(
+                ay <= mu_g * (1.0 + 1e-9) && ay > 0.97 * mu_g,
+                "R {radius}: a_y {ay}"
+            );
             // Just beyond the limit nothing is drivable.
             assert!(steady_state(&pv, 1.0 / radius, 0.0, ss.vx * 1.001, Some(&ss)).is_none());
         }
@@ -307,7 +312,13 @@ mod tests {
         let n = 200;
         let seg = vec![5.0; n];
         let kappa: Vec<f64> = (0..n)
-            .map(|k| if (80..100).contains(&k) { 1.0 / 40.0 } else { 0.0 })
+            .map(|k| {
+                if (80..100).contains(&k) {
+                    1.0 / 40.0
+                } else {
+                    0.0
+                }
+            })
             .collect();
         let v_top = pv.top_speed_m_s();
         let v_lim: Vec<f64> = kappa
@@ -322,7 +333,10 @@ mod tests {
             // Accelerations stay within the drive and brake limits (plus resistance).
             let a = dv2 / (2.0 * seg[k]);
             assert!(a <= pv.ax_max_m_s2 + 1e-9, "k {k}: a {a}");
-            assert!(a >= pv.ax_min_m_s2 - pv.resistance_m_s2(v[k1]) - 1e-9, "k {k}: a {a}");
+            assert!(
+                a >= pv.ax_min_m_s2 - pv.resistance_m_s2(v[k1]) - 1e-9,
+                "k {k}: a {a}"
+            );
         }
         // The straight is long enough to go faster than the corner.
         assert!(v[40] > 1.5 * v[90]);

@@ -338,7 +338,6 @@ fn convexify(blocks: &[HessianBlock], s: &SqpSettings) -> Vec<(usize, usize, f64
     out
 }
 
-
 struct QpOut {
     d: Vec<f64>,
     lam_eq: Vec<f64>,
@@ -576,7 +575,11 @@ fn predicted_by_stage(
         p[nlp.var_stage(i)] -= g * x;
     }
     for &(r, c, val) in h {
-        let q = if r == c { val * d[r] * d[r] } else { 2.0 * val * d[r] * d[c] };
+        let q = if r == c {
+            val * d[r] * d[r]
+        } else {
+            2.0 * val * d[r] * d[c]
+        };
         p[nlp.var_stage(r.min(c))] -= 0.5 * q;
     }
     for (r, (c0, c1)) in v.c_eq.iter().zip(r_eq).enumerate() {
@@ -644,7 +647,9 @@ pub fn solve(
         let radius: Vec<f64> = (0..n).map(|i| delta[nlp.var_stage(i)]).collect();
         let delta_max = delta.iter().fold(0.0f64, |m, v| m.max(*v));
         let merit = vals.f + rho * l1_infeasibility(&vals.c_eq, &vals.c_in);
-        let qp = solve_qp(n, &h, &jac, &vals.c_eq, &vals.c_in, &w, &lo, &hi, &radius, rho)?;
+        let qp = solve_qp(
+            n, &h, &jac, &vals.c_eq, &vals.c_in, &w, &lo, &hi, &radius, rho,
+        )?;
         let Some(qp) = qp else {
             qp_failures += 1;
             for dk in delta.iter_mut() {
@@ -692,7 +697,11 @@ pub fn solve(
         let trial: Vec<f64> = (0..n).map(|i| (w[i] + d[i]).clamp(lo[i], hi[i])).collect();
         let tv = nlp.values(&trial);
         let tmerit = tv.f + rho * l1_infeasibility(&tv.c_eq, &tv.c_in);
-        let mut ratio = if pred > 0.0 { (merit - tmerit) / pred } else { f64::NAN };
+        let mut ratio = if pred > 0.0 {
+            (merit - tmerit) / pred
+        } else {
+            f64::NAN
+        };
         // 1e-12 relative: a predicted gain below round-off means the QP found no descent.
         let negligible = pred <= 1e-12 * (1.0 + merit.abs());
         let mut accepted_point = None;
@@ -714,8 +723,9 @@ pub fn solve(
                 .map(|i| trial[i] <= lo[i] + 1e-12 || trial[i] >= hi[i] - 1e-12)
                 .collect();
             if let Some(dc) = min_norm_correction(n, &jac, m_eq, &rows, &rhs, &frozen) {
-                let trial2: Vec<f64> =
-                    (0..n).map(|i| (trial[i] + dc[i]).clamp(lo[i], hi[i])).collect();
+                let trial2: Vec<f64> = (0..n)
+                    .map(|i| (trial[i] + dc[i]).clamp(lo[i], hi[i]))
+                    .collect();
                 let tv2 = nlp.values(&trial2);
                 let tmerit2 = tv2.f + rho * l1_infeasibility(&tv2.c_eq, &tv2.c_in);
                 let ratio2 = (merit - tmerit2) / pred;
@@ -748,7 +758,9 @@ pub fn solve(
             if better(viol, vals.f, &best) {
                 best = (w.clone(), viol, vals.f);
             }
-            if viol <= s.tol_feasibility && stat <= s.tol_stationarity && compl <= s.tol_complementarity
+            if viol <= s.tol_feasibility
+                && stat <= s.tol_stationarity
+                && compl <= s.tol_complementarity
             {
                 converged = true;
             } else {
@@ -845,26 +857,58 @@ pub fn solve(
                 let dmin = delta.iter().fold(f64::INFINITY, |m, v| m.min(*v));
                 let nl = (0..ns).filter(|&k| step_k[k] >= 0.9 * delta[k]).count();
                 eprintln!("   blamed {nb}, min radius {dmin:.2e}, limited {nl}, pred {pred:.3e}");
-                let kw = (0..ns).max_by(|&a, &b| (pred_k[a] - ared_k[a]).total_cmp(&(pred_k[b] - ared_k[b]))).unwrap();
+                let kw = (0..ns)
+                    .max_by(|&a, &b| (pred_k[a] - ared_k[a]).total_cmp(&(pred_k[b] - ared_k[b])))
+                    .unwrap();
                 let mut gl = jac.grad.clone();
                 spmv_t(&jac.eq, &qp.lam_eq, &mut gl);
                 spmv_t(&jac.ineq, &qp.mu_in, &mut gl);
-                let ig = (0..n).filter(|&i| !(w[i] - lo[i] <= 1e-7 && gl[i] > 0.0 || hi[i] - w[i] <= 1e-7 && gl[i] < 0.0)).max_by(|&a, &b| gl[a].abs().total_cmp(&gl[b].abs())).unwrap();
+                let ig = (0..n)
+                    .filter(|&i| {
+                        !(w[i] - lo[i] <= 1e-7 && gl[i] > 0.0
+                            || hi[i] - w[i] <= 1e-7 && gl[i] < 0.0)
+                    })
+                    .max_by(|&a, &b| gl[a].abs().total_cmp(&gl[b].abs()))
+                    .unwrap();
                 let kg = ig / 7;
                 for (tag, k) in [("worst", kw), ("gradL", kg)] {
                     let z: Vec<String> = (0..7).map(|j| format!("{:.3}", w[7 * k + j])).collect();
                     let dz: Vec<String> = (0..7).map(|j| format!("{:.1e}", d[7 * k + j])).collect();
                     let g: Vec<String> = (0..7).map(|j| format!("{:.1e}", gl[7 * k + j])).collect();
-                    let mus: Vec<String> = (0..4).map(|t| format!("{:.1e}", qp.mu_in.get(4 * k + t).copied().unwrap_or(0.0))).collect();
-                    let cin: Vec<String> = (0..4).map(|t| format!("{:.1e}", vals.c_in.get(4 * k + t).copied().unwrap_or(0.0))).collect();
-                    eprintln!("     {tag} stage {k}: e {:.2e} pred_k {:.2e} delta {:.1e} w [{}] d [{}] gL [{}] mu [{}] cin [{}]", pred_k[k] - ared_k[k], pred_k[k], delta[k], z.join(","), dz.join(","), g.join(","), mus.join(","), cin.join(","));
+                    let mus: Vec<String> = (0..4)
+                        .map(|t| format!("{:.1e}", qp.mu_in.get(4 * k + t).copied().unwrap_or(0.0)))
+                        .collect();
+                    let cin: Vec<String> = (0..4)
+                        .map(|t| {
+                            format!("{:.1e}", vals.c_in.get(4 * k + t).copied().unwrap_or(0.0))
+                        })
+                        .collect();
+                    eprintln!(
+                        "     {tag} stage {k}: e {:.2e} pred_k {:.2e} delta {:.1e} w [{}] d [{}] gL [{}] mu [{}] cin [{}]",
+                        pred_k[k] - ared_k[k],
+                        pred_k[k],
+                        delta[k],
+                        z.join(","),
+                        dz.join(","),
+                        g.join(","),
+                        mus.join(","),
+                        cin.join(",")
+                    );
                 }
                 for k in 0..ns {
                     let e = pred_k[k] - ared_k[k];
                     if bad[k] && e > 0.05 * pred {
-                        let z: Vec<String> = (0..7).map(|j| format!("{:.3}", w[7 * k + j])).collect();
-                        let dz: Vec<String> = (0..7).map(|j| format!("{:.1e}", d[7 * k + j])).collect();
-                        eprintln!("     stage {k}: e {e:.2e} pred_k {:.2e} delta {:.1e} w [{}] d [{}]", pred_k[k], delta[k], z.join(","), dz.join(","));
+                        let z: Vec<String> =
+                            (0..7).map(|j| format!("{:.3}", w[7 * k + j])).collect();
+                        let dz: Vec<String> =
+                            (0..7).map(|j| format!("{:.1e}", d[7 * k + j])).collect();
+                        eprintln!(
+                            "     stage {k}: e {e:.2e} pred_k {:.2e} delta {:.1e} w [{}] d [{}]",
+                            pred_k[k],
+                            delta[k],
+                            z.join(","),
+                            dz.join(",")
+                        );
                     }
                 }
             }
@@ -880,7 +924,9 @@ pub fn solve(
             break;
         }
     }
-    if !converged && status == SolveStatus::MaxIterations && max_steps.is_some_and(|k| iterations >= k)
+    if !converged
+        && status == SolveStatus::MaxIterations
+        && max_steps.is_some_and(|k| iterations >= k)
     {
         status = SolveStatus::StepLimit;
     }
@@ -963,10 +1009,19 @@ mod tests {
     fn toy_problem_reaches_the_known_optimum() {
         for start in [[3.0, -4.0], [0.0, 0.0], [-2.0, 1.0]] {
             let r = solve(&Toy, &start, &SqpSettings::default(), None, &mut |_| {}).unwrap();
-            assert_eq!(r.status, SolveStatus::Converged, "from {start:?}: {:?}", r.log);
+            assert_eq!(
+                r.status,
+                SolveStatus::Converged,
+                "from {start:?}: {:?}",
+                r.log
+            );
             let s5 = 5f64.sqrt();
             // 1e-5: stationarity tolerance 1e-6 with O(1) curvature.
-            assert!((r.w[0] - 1.0 / s5).abs() < 1e-5 && (r.w[1] - 2.0 / s5).abs() < 1e-5, "{:?}", r.w);
+            assert!(
+                (r.w[0] - 1.0 / s5).abs() < 1e-5 && (r.w[1] - 2.0 / s5).abs() < 1e-5,
+                "{:?}",
+                r.w
+            );
             // lambda = sqrt(5) - 1 from grad f + lambda grad c = 0.
             assert!((r.lam_eq[0] - (s5 - 1.0)).abs() < 1e-4, "{:?}", r.lam_eq);
         }
@@ -1018,13 +1073,31 @@ mod tests {
                 }]
             }
         }
-        let r = solve(&Toy2, &[0.0, 1.0], &SqpSettings::default(), None, &mut |_| {}).unwrap();
+        let r = solve(
+            &Toy2,
+            &[0.0, 1.0],
+            &SqpSettings::default(),
+            None,
+            &mut |_| {},
+        )
+        .unwrap();
         assert_eq!(r.status, SolveStatus::Converged, "{:?}", r.log);
         // x0 - x1 = 0.5 and x0^2 + x1^2 = 1: x0 = (0.5 + sqrt(1.75)) / 2.
         let x0 = (0.5 + 1.75f64.sqrt()) / 2.0;
-        assert!((r.w[0] - x0).abs() < 1e-5 && (r.w[1] - (x0 - 0.5)).abs() < 1e-5, "{:?}", r.w);
+        assert!(
+            (r.w[0] - x0).abs() < 1e-5 && (r.w[1] - (x0 - 0.5)).abs() < 1e-5,
+            "{:?}",
+            r.w
+        );
         assert!(r.mu_in[0] > 0.0);
-        let r1 = solve(&Toy2, &[0.0, 1.0], &SqpSettings::default(), Some(1), &mut |_| {}).unwrap();
+        let r1 = solve(
+            &Toy2,
+            &[0.0, 1.0],
+            &SqpSettings::default(),
+            Some(1),
+            &mut |_| {},
+        )
+        .unwrap();
         assert_eq!(r1.status, SolveStatus::StepLimit);
         assert_eq!(r1.iterations, 1);
     }

@@ -24,10 +24,17 @@ pub(super) fn circle_track(r: f64, w: f64) -> Track {
         raw.w_right_m.push(w);
         raw.line.push(i + 2);
     }
-    Track::from_raw(&raw, "circle", Path::new("circle.csv"), &TrackConfig::default()).unwrap()
+    Track::from_raw(
+        &raw,
+        "circle",
+        Path::new("circle.csv"),
+        &TrackConfig::default(),
+    )
+    .unwrap()
 }
 
 /// A stadium: two straights of `l` m joined by half circles of radius `r`, `w` m each side.
+#[allow(dead_code)] // the stadium lap-time test is being written (issue 6)
 pub(super) fn stadium_track(l: f64, r: f64, w: f64) -> Track {
     let mut raw = RawTrack::default();
     let step = 2.0;
@@ -54,7 +61,13 @@ pub(super) fn stadium_track(l: f64, r: f64, w: f64) -> Track {
         let a = std::f64::consts::FRAC_PI_2 + std::f64::consts::PI * i as f64 / na as f64;
         push(r * a.cos(), r * a.sin());
     }
-    Track::from_raw(&raw, "stadium", Path::new("stadium.csv"), &TrackConfig::default()).unwrap()
+    Track::from_raw(
+        &raw,
+        "stadium",
+        Path::new("stadium.csv"),
+        &TrackConfig::default(),
+    )
+    .unwrap()
 }
 
 /// Steady-state cornering limit of the nominal model on a path of radius `rho`, computed
@@ -149,12 +162,25 @@ fn circle_time_optimal_runs_at_the_steady_state_limit() {
     for k in 0..plan.len() {
         // 1 %: the issue's tolerance; the NLP is solved to 1e-6, so this is a model check.
         let rel = (plan.vx_m_s[k] - v_ref).abs() / v_ref;
-        assert!(rel < 0.01, "stage {k}: vx {} vs limit {v_ref}", plan.vx_m_s[k]);
+        assert!(
+            rel < 0.01,
+            "stage {k}: vx {} vs limit {v_ref}",
+            plan.vx_m_s[k]
+        );
         // 1e-3 m: the corridor bound is active (interior-point accuracy).
-        assert!((plan.e_y_m[k] - ey_inner).abs() < 1e-3, "stage {k}: e_y {}", plan.e_y_m[k]);
+        assert!(
+            (plan.e_y_m[k] - ey_inner).abs() < 1e-3,
+            "stage {k}: e_y {}",
+            plan.e_y_m[k]
+        );
     }
     let curv = plan_curvature(&track, &vehicle, &config).unwrap();
-    assert!(plan.lap_time_s() < curv.lap_time_s(), "{} vs {}", plan.lap_time_s(), curv.lap_time_s());
+    assert!(
+        plan.lap_time_s() < curv.lap_time_s(),
+        "{} vs {}",
+        plan.lap_time_s(),
+        curv.lap_time_s()
+    );
 }
 
 #[test]
@@ -208,8 +234,16 @@ fn experiment_time_plan() {
             l.qp_seconds
         )
     };
-    let t = plan_time(&track, &vehicle, &config, Start::Curvature, &ZeroCompensation, None, &mut obs)
-        .unwrap();
+    let t = plan_time(
+        &track,
+        &vehicle,
+        &config,
+        Start::Curvature,
+        &ZeroCompensation,
+        None,
+        &mut obs,
+    )
+    .unwrap();
     eprintln!(
         "time: {:.3} s, {:?}, {} it, viol {:.2e}, opt {:.2e}, {:.2} s (qp {:.2} s)",
         t.summary.lap_time_s,
