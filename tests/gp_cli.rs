@@ -264,9 +264,20 @@ fn bad_input_is_reported_with_file_column_and_fix() {
     );
     assert!(!d.join("m.gp").exists());
 
-    let text = std::fs::read_to_string(d.join("t.csv"))
+    // Line 7 (after the comment and header lines: data row 5) gets NaN in its first field.
+    let text: String = std::fs::read_to_string(d.join("t.csv"))
         .unwrap()
-        .replacen("\n0", "\nNaN", 1);
+        .lines()
+        .enumerate()
+        .map(|(i, l)| {
+            if i == 7 {
+                let (_, rest) = l.split_once(',').unwrap();
+                format!("NaN,{rest}\n")
+            } else {
+                format!("{l}\n")
+            }
+        })
+        .collect();
     std::fs::write(d.join("nan.csv"), text).unwrap();
     let out = pitwall(
         &d,

@@ -117,7 +117,8 @@ pub struct GpConfig {
     /// CG iteration limit (500).
     pub cg_max_iters: usize,
     /// Pivoted Cholesky stops when the largest remaining prior variance is below this
-    /// fraction of $\sigma_f^2$ (1e-8).
+    /// fraction of $\sigma_f^2$ (1e-9; at 1e-8 the low-rank variance missed 1e-4 relative
+    /// agreement with the exact one on the 5000-point test).
     pub lowrank_tol_rel: f64,
     /// ... or at this rank (512).
     pub lowrank_max_rank: usize,
@@ -154,7 +155,7 @@ impl Default for GpConfig {
             max_dense_gib: 8.0,
             cg_tol_rel: 1e-10,
             cg_max_iters: 500,
-            lowrank_tol_rel: 1e-8,
+            lowrank_tol_rel: 1e-9,
             lowrank_max_rank: 512,
             pivot_pool: 4096,
             variance_drop_rel: 1e-9,
@@ -1176,9 +1177,22 @@ mod tests {
         for o in 0..2 {
             let (a, b) = (cold.hyperparameters(o), warm.hyperparameters(o));
             for (p, q) in a.length_scales.iter().zip(&b.length_scales) {
-                // Same optimum to the L-BFGS tolerance (gradient 1e-4 per point).
-                assert!((p / q - 1.0).abs() < 0.02, "{a:?} vs {b:?}");
+                // Same optimum to the L-BFGS tolerance (gradient 1e-4 per point). A feature the
+                // output does not depend on (y1 ignores b) has a flat likelihood as its length
+                // scale grows: any value beyond 100x the input span (4) switches it off alike
+                // (kernel factor within exp(-1/2 (4/400)^2) = 0.99995 of 1).
+                let off = |l: f64| l > 100.0 * 4.0;
+                assert!(
+                    (p / q - 1.0).abs() < 0.02 || (off(*p) && off(*q)),
+                    "{a:?} vs {b:?}"
+                );
             }
+            let (la, lb) = (
+                cold.log_marginal_likelihood(o).unwrap(),
+                warm.log_marginal_likelihood(o).unwrap(),
+            );
+            // The warm start must not end at a worse optimum (1e-6 relative: L-BFGS tolerance).
+            assert!(lb >= la - 1e-6 * la.abs(), "LML warm {lb} vs cold {la}");
             let evals = |r: &FitReport| r.outputs[o].hyper.as_ref().unwrap().evaluations;
             assert!(
                 evals(&warm_rep) < evals(&cold_rep),

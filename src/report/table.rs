@@ -300,6 +300,22 @@ pub fn column_f64(
         row,
         message,
     };
+    // Polars' CSV inference reads a float column whose first value is `NaN` as text: parse
+    // text columns here so that such values reach the finiteness check with their row.
+    if col.dtype() == &DataType::String {
+        let ca = col.str().map_err(|e| bad(0, e.to_string()))?;
+        return ca
+            .iter()
+            .enumerate()
+            .map(|(i, v)| match v {
+                None => Err(bad(i, "missing value: fill or drop the row".into())),
+                Some(t) => t
+                    .trim()
+                    .parse::<f64>()
+                    .map_err(|_| bad(i, format!("`{t}` is not a number: make the column numeric"))),
+            })
+            .collect();
+    }
     if !col.dtype().is_primitive_numeric() && !col.dtype().is_bool() {
         return Err(bad(
             0,
