@@ -22,6 +22,11 @@ use serde::{Deserialize, Serialize};
 
 use super::SimError;
 use crate::vehicle::VehicleParams;
+// Effects whose plant parameters are exactly the model augmentation's share its type.
+pub use crate::vehicle::{
+    AeroDownforce, AeroDrag, CombinedSlip, PowerLimit, RollingResistance, SteeringOffset,
+    TireRelaxation,
+};
 
 /// The default effects file (the "real car"), compiled in.
 pub const DEFAULT_EFFECTS_TOML: &str = include_str!("../../data/effects/default.toml");
@@ -73,32 +78,6 @@ pub fn effect_params(name: &str) -> &'static [&'static str] {
 /// 0.01 s keeps `dt / tau <= 0.2` at 500 Hz, i.e. practically instantaneous.
 pub const MIN_TAU_SUSP_S: f64 = 0.01;
 
-/// `aero_downforce`: `F_z += 0.5 rho C_L A vx^2`, split front/rear.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AeroDownforce {
-    /// Lift coefficient times area (m^2).
-    pub cl_a: f64,
-    /// Front share of the downforce (1).
-    pub aero_balance_front: f64,
-}
-
-/// `aero_drag`: drag `cxw vx^2` with this coefficient instead of the vehicle file's.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AeroDrag {
-    /// Drag coefficient (kg/m).
-    pub cxw: f64,
-}
-
-/// `rolling_resistance`: this resistance instead of the vehicle file's.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct RollingResistance {
-    /// Total rolling resistance (N).
-    pub rx: f64,
-}
-
 /// `road_grade`: the slope `theta(s)` of the track's `z_m` column acts on the car.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -136,14 +115,6 @@ pub struct TireLoadSensitivity {
     pub tau_susp: f64,
 }
 
-/// `combined_slip`: friction ellipse.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CombinedSlip {
-    /// Exponent `n` of `(F_x/F_x,max)^n + (F_y/F_y,max)^n <= 1` (1).
-    pub ellipse_exponent: f64,
-}
-
 /// `steering_lag`: pure delay then first-order lag between command and road wheel.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -152,30 +123,6 @@ pub struct SteeringLag {
     pub tau_steer: f64,
     /// Pure delay (s).
     pub delay: f64,
-}
-
-/// `steering_offset`: actual road-wheel angle = command + offset.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct SteeringOffset {
-    /// Offset (rad).
-    pub steer_offset: f64,
-}
-
-/// `power_limit`: drive force at most `p_max / vx`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct PowerLimit {
-    /// Power at the wheels (W).
-    pub p_max: f64,
-}
-
-/// `tire_relaxation`: slip angles lag their steady values with time constant `sigma / vx`.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TireRelaxation {
-    /// Relaxation length (m).
-    pub sigma: f64,
 }
 
 /// `sensor_noise` (plant only): white Gaussian noise on the measured state.
