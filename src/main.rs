@@ -37,6 +37,8 @@ enum Command {
     Sysid(cli::sysid::Args),
     /// Plan a lap: curvature-optimal line or time-optimal trajectory.
     Plan(cli::plan::Args),
+    /// Drive laps with the MPC (optionally GP-compensated) tracking a plan, and record them.
+    Drive(cli::drive::Args),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +53,7 @@ fn main() -> ExitCode {
         Command::Features(a) => cli::features::run(a),
         Command::Sysid(a) => cli::sysid::run(a),
         Command::Plan(a) => cli::plan::run(a),
+        Command::Drive(a) => cli::drive::run(a),
     };
     cli::finish(result)
 }

@@ -1,8 +1,10 @@
 //! Model-predictive tracking control with GP compensation.
 //!
-//! This module owns the paper's tracking MPC (Section IV-C/D). So far it holds the
-//! structure-exploiting QP solver the controller solves at every step ([`qp`]); the closed
-//! loop (linearisation of the nominal model, GP offset, fallback, `pitwall drive`) builds on it.
+//! This module owns the paper's tracking MPC (Section IV-C/D): the structure-exploiting QP
+//! solver the controller solves at every step ([`qp`]), the controller itself (state estimate,
+//! reference, linearisation of the nominal model along the shifted previous solution, GP
+//! offset, fallback: [`controller`]) and the closed loop against the plant behind
+//! `pitwall drive` ([`drive`]).
 //!
 //! Input per control step: the linear time-varying prediction model
 //! `x_{k+1} = A_k x_k + B_k u_k + D_k` (the GP mean enters `D_k` as a constant offset), the
@@ -19,4 +21,14 @@
 //!      |delta_k - delta_{k-1}| <= d_max (optional),   delta_{-1} = previously applied steer.
 //! ```
 
+pub mod controller;
+pub mod drive;
+mod error;
 pub mod qp;
+
+pub use controller::{MpcConfig, MpcController, QpStats};
+pub use drive::{DriveConfig, DriveOutcome, MeanStd, TrackingStats, drive};
+pub use error::MpcError;
+
+#[cfg(test)]
+mod tests;
