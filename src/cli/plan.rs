@@ -24,8 +24,9 @@ pub struct Args {
     /// Which plan: `curvature` (path QP + speed profile) or `time` (minimum lap time).
     #[arg(long, value_enum, default_value = "time")]
     pub mode: PlanMode,
-    /// GP model compensating the planning model (outputs `dvy`, `dyaw_rate`); evaluated once
-    /// on the start trajectory and held constant in the solve. Time mode only.
+    /// GP model compensating the planning model (`pitwall gp fit --target plan --outputs
+    /// dvy,dyaw_rate`: outputs `plan_dvy`, `plan_dyaw_rate`); evaluated once on the start
+    /// trajectory and held constant in the solve. Time mode only.
     #[arg(long)]
     pub gp: Option<PathBuf>,
     /// Previous plan to start from (instead of the curvature-optimal line). Time mode only.
@@ -60,11 +61,7 @@ pub struct Args {
 
 /// Loads the GP compensation of the planning model.
 fn load_compensation(path: &std::path::Path) -> anyhow::Result<Box<dyn PlanCompensation>> {
-    // Filled in when the gp module lands (branch `gp`).
-    bail!(
-        "{}: GP compensation is not available in this build yet",
-        path.display()
-    )
+    Ok(Box::new(plan::compensation::GpCompensation::load(path)?))
 }
 
 /// Runs `pitwall plan`.

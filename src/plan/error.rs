@@ -90,6 +90,14 @@ pub enum PlanError {
         /// What to do.
         fix: String,
     },
+    /// A compensation model file cannot be used.
+    #[error("{path}: cannot use as a planning compensation: {message}")]
+    CompensationModel {
+        /// The model file.
+        path: PathBuf,
+        /// What is wrong and how to fix it.
+        message: String,
+    },
     /// The QP solver failed outright (not a status: setup or numerical breakdown).
     #[error("QP solver (Clarabel) failed: {0}")]
     Qp(String),
