@@ -43,7 +43,6 @@ pub mod data;
 mod error;
 pub mod report;
 pub mod run;
-pub mod shim;
 pub mod store;
 pub mod summary;
 

@@ -12,7 +12,6 @@ use std::time::Instant;
 use serde::Serialize;
 
 use super::data::{self, Dataset, LapRows};
-use super::shim as mpcapi;
 use super::store::{
     self, GpFitInfo, IterationMetrics, Manifest, ModelError, OutputError, Seconds, Stat, Store,
     Tracking,
@@ -21,7 +20,9 @@ use super::{ExperimentConfig, ExperimentError, GpKind, Method};
 use crate::artefact::Header;
 use crate::gp::{GpModel, GpNames};
 use crate::log::{self, table};
-use crate::plan::{self, Plan, PlanCompensation, PlanError, StagePoint, Start, ZeroCompensation};
+use crate::mpc::{self as mpcapi, DriveConfig, MpcConfig};
+use crate::plan::compensation::GpCompensation;
+use crate::plan::{self, Plan, PlanCompensation, Start, ZeroCompensation};
 use crate::sim::{EffectsConfig, PlantConfig, RunConfig};
 use crate::track::Track;
 use crate::vehicle::VehicleParams;
@@ -117,44 +118,6 @@ pub fn derive_seed(base: u64, parts: &[u64]) -> u64 {
         z ^= z >> 31;
     }
     z
-}
-
-/// The planning GP as a [`PlanCompensation`]: features by name from the stage
-/// ([`plan::compensation::feature_value`]), outputs `plan_dvy`, `plan_dyaw_rate`.
-struct GpPlanCompensation<'a> {
-    model: &'a GpModel,
-    label: String,
-}
-
-impl PlanCompensation for GpPlanCompensation<'_> {
-    fn offsets(&self, stages: &[StagePoint]) -> Result<Vec<[f64; 2]>, PlanError> {
-        let names = self.model.feature_names();
-        let mut z = Vec::with_capacity(stages.len() * names.len());
-        for p in stages {
-            for n in names {
-                z.push(plan::compensation::feature_value(n, p).ok_or_else(|| {
-                    PlanError::Compensation {
-                        source_name: self.label.clone(),
-                        feature: n.clone(),
-                        fix: "fit the planning GP on plan quantities (vy, yaw_rate, steer, ...)"
-                            .into(),
-                    }
-                })?);
-            }
-        }
-        let idx = output_index(self.model, GpKind::Plan);
-        let k = self.model.n_outputs();
-        let mut out = vec![0.0; stages.len() * k];
-        self.model.predict_mean_into(&z, &mut out);
-        Ok(out
-            .chunks_exact(k)
-            .map(|r| [r[idx[0]], r[idx[1]]])
-            .collect())
-    }
-
-    fn name(&self) -> String {
-        self.label.clone()
-    }
 }
 
 /// Indices of the two outputs of `kind` in the model.
@@ -405,14 +368,16 @@ impl Experiment<'_> {
         observer: &mut dyn FnMut(Event<'_>),
     ) -> Result<Lap, ExperimentError> {
         let seed = self.plant_seed(trial, iteration);
-        let cfg = mpcapi::DriveConfig {
+        let cfg = DriveConfig {
             laps: 1,
             seed,
             effects: self.effects.clone(),
-            mpc: mpcapi::MpcConfig::default(),
+            mpc: MpcConfig::default(),
+            // Truth recorded: the tracking errors are of the true state; the GP data are
+            // the measurements (the truth channel is dropped before ingest).
             run: RunConfig {
                 laps: 1,
-                record_truth: false,
+                record_truth: true,
                 ..Default::default()
             },
             plant: PlantConfig {
@@ -434,7 +399,7 @@ impl Experiment<'_> {
             })
         });
         let drive_s = td.elapsed().as_secs_f64();
-        let outcome = match outcome {
+        let mut outcome = match outcome {
             Ok(o) => o,
             // The controller could not be built or failed outright: no lap, no data.
             Err(e) => {
@@ -461,6 +426,7 @@ impl Experiment<'_> {
         let ti = Instant::now();
         let rel = self.store.relative(laps_path);
         let mut warnings = Vec::new();
+        outcome.run.recording.truth.clear();
         let raw = crate::sim::io::to_raw_log(&outcome.run.recording);
         let (laps_file, rows) = if raw.state.len() < 2 || raw.control.is_empty() {
             warnings.push("the run recorded nothing to ingest".to_string());
@@ -726,29 +692,22 @@ impl Experiment<'_> {
             self.store.plan(trial, method, iteration - 1)
         };
         let prev = Plan::load(&prev_path)?;
-        let step = match &gp_plan {
-            Some((model, info)) => plan::plan_time(
-                self.track,
-                self.vehicle,
-                &self.config.plan,
-                Start::Warm(&prev),
-                &GpPlanCompensation {
-                    model,
-                    label: info.file.clone(),
-                },
-                Some(1),
-                &mut |_| {},
+        let comp: Box<dyn PlanCompensation> = match &gp_plan {
+            Some((model, info)) => Box::new(
+                GpCompensation::new(model.clone(), info.file.clone())
+                    .map_err(|e| self.stage_err(trial, Some(method), iteration, "plan", e))?,
             ),
-            None => plan::plan_time(
-                self.track,
-                self.vehicle,
-                &self.config.plan,
-                Start::Warm(&prev),
-                &ZeroCompensation,
-                Some(1),
-                &mut |_| {},
-            ),
-        }
+            None => Box::new(ZeroCompensation),
+        };
+        let step = plan::plan_time(
+            self.track,
+            self.vehicle,
+            &self.config.plan,
+            Start::Warm(&prev),
+            comp.as_ref(),
+            Some(1),
+            &mut |_| {},
+        )
         .map_err(|e| self.stage_err(trial, Some(method), iteration, "plan", e))?;
         let plan_path = self.store.plan(trial, method, iteration);
         let plan = self.write_plan(
