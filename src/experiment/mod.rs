@@ -197,6 +197,11 @@ pub struct ExperimentConfig {
     pub process: ProcessConfig,
     /// Plant integration rate (Hz).
     pub plant_rate_hz: f64,
+    /// Wall-clock budget of one MPC QP before the controller falls back (s); `None` (the
+    /// default): no budget, so that the results do not depend on the load of the machine
+    /// (the 2 cores are shared) and a resumed run reproduces an uninterrupted one. The QP
+    /// times are still measured and reported per lap.
+    pub mpc_qp_budget_s: Option<f64>,
 }
 
 impl Default for ExperimentConfig {
@@ -217,6 +222,7 @@ impl Default for ExperimentConfig {
                 ..Default::default()
             },
             plant_rate_hz: 500.0,
+            mpc_qp_budget_s: None,
         }
     }
 }
@@ -271,6 +277,15 @@ impl ExperimentConfig {
                 );
             }
         }
+        if let Some(b) = self.mpc_qp_budget_s
+            && !(b.is_finite() && b > 0.0)
+        {
+            return bad(
+                "mpc-qp-budget",
+                b.to_string(),
+                "pass a positive number of seconds, or none for no budget",
+            );
+        }
         self.gp.validate().map_err(|e| ExperimentError::BadConfig {
             field: "gp",
             value: String::new(),
@@ -293,6 +308,7 @@ impl ExperimentConfig {
             "residual": self.residual,
             "process": self.process,
             "plant_rate_hz": self.plant_rate_hz,
+            "mpc_qp_budget_s": self.mpc_qp_budget_s,
         })
     }
 }

@@ -201,7 +201,7 @@ pub fn write_reports(
     );
     md.push_str(
         "## The paper's Table II (for reference: NOT comparable numbers)\n\n\
-         Gran Turismo Sport, Tokyo Expressway Central Outer Loop, Audi TT Cup (another \
+         GT Sport (Gran Turismo Sport), Tokyo Expressway Central Outer Loop, Audi TT Cup (another \
          simulator, track and car model); 10 iterations x 3 trials. Copied from \
          `shared/paper/table2_results.csv`.\n\n",
     );

@@ -372,7 +372,11 @@ impl Experiment<'_> {
             laps: 1,
             seed,
             effects: self.effects.clone(),
-            mpc: MpcConfig::default(),
+            mpc: {
+                let mut m = MpcConfig::default();
+                m.qp.time_limit_s = self.config.mpc_qp_budget_s.unwrap_or(f64::INFINITY);
+                m
+            },
             // Truth recorded: the tracking errors are of the true state; the GP data are
             // the measurements (the truth channel is dropped before ingest).
             run: RunConfig {
