@@ -50,6 +50,10 @@ pub struct Args {
     /// Largest subset the GP hyperparameters are tuned on (the paper's 4000).
     #[arg(long, default_value_t = 4000)]
     pub max_hyper: usize,
+    /// Worker threads of the GP numerics [default: all cores]; 1 makes the run bitwise
+    /// reproducible (parallel float sums differ in the last bits between runs).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Output folder.
     #[arg(long, default_value = "reports/paper")]
     pub out: PathBuf,
@@ -76,6 +80,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         iterations: args.iterations.unwrap_or(iterations),
         trials: args.trials.unwrap_or(trials),
         seed: args.seed,
+        threads: args.threads,
         ..Default::default()
     };
     config.gp.max_hyper = args.max_hyper;

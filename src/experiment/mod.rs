@@ -202,6 +202,11 @@ pub struct ExperimentConfig {
     /// (the 2 cores are shared) and a resumed run reproduces an uninterrupted one. The QP
     /// times are still measured and reported per lap.
     pub mpc_qp_budget_s: Option<f64>,
+    /// Worker threads of the parallel numerics (GP fits and predictions); `None`: rayon's
+    /// default (all cores). With 1 the run is bitwise reproducible: rayon's adaptive splits
+    /// make parallel float sums differ in the last bits between runs, which the closed loop
+    /// amplifies to ~1e-6 relative by the next lap. Not part of the resume check.
+    pub threads: Option<usize>,
 }
 
 impl Default for ExperimentConfig {
@@ -223,6 +228,7 @@ impl Default for ExperimentConfig {
             },
             plant_rate_hz: 500.0,
             mpc_qp_budget_s: None,
+            threads: None,
         }
     }
 }
@@ -276,6 +282,13 @@ impl ExperimentConfig {
                     "use plan quantities: vx, vy, yaw_rate, e_psi, e_y, steer, accel_cmd",
                 );
             }
+        }
+        if self.threads == Some(0) {
+            return bad(
+                "threads",
+                "0".into(),
+                "pass at least 1 thread, or leave it out",
+            );
         }
         if let Some(b) = self.mpc_qp_budget_s
             && !(b.is_finite() && b > 0.0)

@@ -151,7 +151,7 @@ pub fn verdict_markdown(summary: &Summary, setup: &str) -> String {
         let tag = match f.held {
             Some(true) => "HELD",
             Some(false) => "DID NOT HOLD",
-            None => "NOT TESTED (method not run)",
+            None => "NOT TESTED (method not run, or no lap completed)",
         };
         let _ = writeln!(s, "- **{tag}**: {}. Here: {}.", f.claim, f.evidence);
     }

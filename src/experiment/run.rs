@@ -62,6 +62,9 @@ pub enum Event<'a> {
     Done(&'a IterationMetrics),
 }
 
+/// The progress callback (`Send`: the run may move to a thread pool of its own).
+pub type Observer<'o> = dyn FnMut(Event<'_>) + Send + 'o;
+
 /// Wall time per stage summed over the iterations run now (not those found finished).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct StageSeconds {
@@ -238,7 +241,7 @@ impl Experiment<'_> {
     fn shared_plans(
         &self,
         resume: bool,
-        observer: &mut dyn FnMut(Event<'_>),
+        observer: &mut Observer<'_>,
     ) -> Result<f64, ExperimentError> {
         let t0 = Instant::now();
         let cp = self.store.curvature_plan();
@@ -265,14 +268,33 @@ impl Experiment<'_> {
         Ok(t0.elapsed().as_secs_f64())
     }
 
-    /// Runs (or resumes) the experiment.
+    /// Runs (or resumes) the experiment (in a pool of `config.threads` threads when set).
     pub fn run(
         &self,
         resume: bool,
-        observer: &mut dyn FnMut(Event<'_>),
+        observer: &mut Observer<'_>,
+    ) -> Result<RunOutcome, ExperimentError> {
+        self.config.validate()?;
+        match self.config.threads {
+            None => self.run_here(resume, observer),
+            Some(n) => rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| ExperimentError::BadConfig {
+                    field: "threads",
+                    value: n.to_string(),
+                    need: format!("a thread count the system allows ({e})"),
+                })?
+                .install(|| self.run_here(resume, observer)),
+        }
+    }
+
+    fn run_here(
+        &self,
+        resume: bool,
+        observer: &mut Observer<'_>,
     ) -> Result<RunOutcome, ExperimentError> {
         let t0 = Instant::now();
-        self.config.validate()?;
         self.prepare_folder(resume)?;
         let mut secs = StageSeconds {
             precompute_s: self.shared_plans(resume, observer)?,
@@ -365,7 +387,7 @@ impl Experiment<'_> {
         plan: &Plan,
         gp: Option<GpModel>,
         laps_path: &Path,
-        observer: &mut dyn FnMut(Event<'_>),
+        observer: &mut Observer<'_>,
     ) -> Result<Lap, ExperimentError> {
         let seed = self.plant_seed(trial, iteration);
         let cfg = DriveConfig {
@@ -489,7 +511,7 @@ impl Experiment<'_> {
     fn iteration_zero(
         &self,
         trial: usize,
-        observer: &mut dyn FnMut(Event<'_>),
+        observer: &mut Observer<'_>,
     ) -> Result<IterationMetrics, ExperimentError> {
         let plan = Plan::load(&self.store.curvature_plan())?;
         let laps_path = self.store.laps(trial, Method::NonGpr, 0);
@@ -658,7 +680,7 @@ impl Experiment<'_> {
         trial: usize,
         method: Method,
         iteration: usize,
-        observer: &mut dyn FnMut(Event<'_>),
+        observer: &mut Observer<'_>,
     ) -> Result<IterationMetrics, ExperimentError> {
         let mut seconds = Seconds::default();
         observer(Event::Unit {

@@ -323,7 +323,9 @@ fn smallest(rows: &[MethodRow], m: Method, f: &dyn Fn(&MethodRow) -> f64) -> Opt
         return None;
     }
     let me = find(rows, m)?;
-    Some(argmin(rows, f).is_some_and(|w| w.method == me.method))
+    // No finite value at all (e.g. no lap completed): nothing to compare.
+    let best = argmin(rows, f)?;
+    Some(best.method == me.method)
 }
 
 #[allow(clippy::vec_init_then_push)] // one push per finding reads like the list it is
@@ -349,7 +351,15 @@ fn findings(rows: &[MethodRow], fig5: &[ModelErrorSeries]) -> Vec<Finding> {
     out.push(Finding {
         claim: "GP compensation in the MPC narrows the gap: GPR-MPC's mean gap is below Non-GPR's (paper: 0.282 s vs 0.954 s)".into(),
         held: match (find(rows, Method::GprMpc), find(rows, Method::NonGpr)) {
-            (Some(a), Some(b)) => Some(a.lap_time_difference_s.abs() < b.lap_time_difference_s.abs()),
+            (Some(a), Some(b))
+                if a.lap_time_difference_s.is_finite() || b.lap_time_difference_s.is_finite() =>
+            {
+                // A method without a completed lap has no gap (NaN) and loses.
+                Some(
+                    a.lap_time_difference_s.abs() < b.lap_time_difference_s.abs()
+                        || (b.lap_time_difference_s.is_nan() && a.lap_time_difference_s.is_finite()),
+                )
+            }
             _ => None,
         },
         evidence: list(rows, &|r| r.lap_time_difference_s, "s"),

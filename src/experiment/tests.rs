@@ -57,6 +57,8 @@ fn short_config() -> ExperimentConfig {
     c.gp.restarts = 1;
     // A capped nominal solve: every method starts from the same plan either way.
     c.plan.sqp.max_iterations = 8;
+    // Bitwise reproducible, so that resume can be compared exactly.
+    c.threads = Some(1);
     c
 }
 
@@ -272,6 +274,7 @@ fn resume_gives_the_same_result_as_an_uninterrupted_run() {
     assert_eq!(second.ran, 1 + 4);
     assert_eq!(second.metrics.len(), f.metrics.len());
     for (a, b) in f.metrics.iter().zip(&second.metrics) {
+        // Bitwise: one thread (see `ExperimentConfig::threads`).
         assert_eq!(
             comparable(a),
             comparable(b),
