@@ -34,7 +34,7 @@ use std::time::Instant;
 use super::MpcError;
 use super::qp::{
     CostWeights, IDX_ACCEL, IDX_STEER, InputVector, MpcQp, NU, NX, QpSettings, QpSolution,
-    QpSolver, SoftPenalty, StateVector,
+    QpSolver, QpStatus, SoftPenalty, StateVector,
 };
 use crate::gp::GpModel;
 use crate::plan::Plan;
@@ -42,6 +42,13 @@ use crate::residual::RESIDUAL_NAMES;
 use crate::sim::{Command, Controller, Measurement};
 use crate::track::Track;
 use crate::vehicle::{Model, VehicleParams};
+
+/// Default loop delay to compensate (s): the real car's (data/effects/default.toml) mean link
+/// latency 30 ms, steering delay 10 ms and lag 40 ms.
+pub const DEFAULT_DELAY_S: f64 = 0.08;
+
+/// Index of the arc length in the state.
+const IDX_S: usize = 5;
 
 /// Settings of the MPC.
 #[derive(Debug, Clone, PartialEq)]
@@ -61,6 +68,10 @@ pub struct MpcConfig {
     pub steer_rate_max_rad_s: Option<f64>,
     /// QP solver settings; the time limit is the budget after which the fallback is used.
     pub qp: QpSettings,
+    /// Loop delay the controller compensates (s): the measured state is predicted this far
+    /// ahead with the nominal model and the command already sent, before the QP (a command
+    /// reaches the road wheels only after the link latency, the actuator delay and lag).
+    pub delay_compensation_s: f64,
 }
 
 impl Default for MpcConfig {
@@ -79,6 +90,7 @@ impl Default for MpcConfig {
                 time_limit_s: 0.025,
                 ..QpSettings::default()
             },
+            delay_compensation_s: DEFAULT_DELAY_S,
         }
     }
 }
@@ -117,6 +129,14 @@ impl MpcConfig {
                 "a positive rate in rad/s (infinite: no bound)",
             );
         }
+        if !(self.delay_compensation_s.is_finite() && (0.0..=1.0).contains(&self.delay_compensation_s))
+        {
+            return bad(
+                "delay_compensation_s (--delay-compensation-s)",
+                self.delay_compensation_s,
+                "a delay in seconds, 0..=1 (0: none)",
+            );
+        }
         self.qp.validate()?;
         Ok(())
     }
@@ -136,6 +156,7 @@ impl MpcConfig {
             "steer_rate_max_rad_s": self.steer_rate_max_rad_s,
             "qp_time_limit_s": self.qp.time_limit_s,
             "qp_max_iter": self.qp.max_iter,
+            "delay_compensation_s": self.delay_compensation_s,
         })
     }
 }
@@ -278,7 +299,21 @@ pub struct MpcController {
     step_times_s: Vec<f64>,
     slack_active_steps: usize,
     failures: usize,
+    failure_kinds: FailureCounts,
     max_slack_m: f64,
+}
+
+/// Why QPs failed, by kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize)]
+pub struct FailureCounts {
+    /// The time budget ran out.
+    pub time_limit: usize,
+    /// The iteration limit was reached.
+    pub max_iterations: usize,
+    /// Infeasible (hard bounds only) or numerical failure.
+    pub numerical: usize,
+    /// The QP data were invalid (a non-finite linearisation or reference).
+    pub bad_data: usize,
 }
 
 impl MpcController {
@@ -340,6 +375,7 @@ impl MpcController {
             step_times_s: Vec::new(),
             slack_active_steps: 0,
             failures: 0,
+            failure_kinds: FailureCounts::default(),
             max_slack_m: 0.0,
         };
         // 20 minutes at 20 Hz: a run of that length records without reallocating.
@@ -381,6 +417,11 @@ impl MpcController {
     /// QP solve time of every step so far (s).
     pub fn qp_times_s(&self) -> &[f64] {
         &self.qp_times_s
+    }
+
+    /// Why the failed QPs failed.
+    pub fn failure_counts(&self) -> FailureCounts {
+        self.failure_kinds
     }
 
     /// Largest track slack of an applied solution so far (m).
@@ -432,6 +473,24 @@ impl MpcController {
         ])
     }
 
+    /// The state `delay_compensation_s` ahead: Euler steps of at most 10 ms of the nominal
+    /// model under the command already sent.
+    fn predict_delay(&self, x: &StateVector, steer: f64, accel: f64) -> StateVector {
+        let tau = self.config.delay_compensation_s;
+        if tau <= 0.0 {
+            return *x;
+        }
+        let steps = (tau / 0.01).ceil().max(1.0);
+        let h = tau / steps;
+        let mut z: [f64; NX] = (*x).into();
+        z[0] = z[0].max(self.vx_min_m_s);
+        for _ in 0..steps as usize {
+            z = self.model.step_euler(&self.track, &z, &[steer, accel], h);
+            z[0] = z[0].max(self.vx_min_m_s);
+        }
+        StateVector::from(z)
+    }
+
     /// Fills `x_ref` (1..=N) and `u_ref` (0..N-1) from the plan, anchored at the car's `s`.
     fn reference(&mut self, s_unwrapped: f64) {
         let s_here = self.track.wrap_s(s_unwrapped);
@@ -476,6 +535,14 @@ impl MpcController {
         for x in &mut self.x_bar {
             // The model divides by vx: keep the linearisation point at driving speed.
             x[0] = x[0].max(self.vx_min_m_s);
+        }
+        if let Some(p) = self.power_w_per_kg {
+            // The model caps a_x at p_max / (m vx): linearised above the cap, a_x would have no
+            // effect at all (B's column zero) and the QP could pick any a_x. Linearise just
+            // inside; the QP's own bound a_x <= p_max / (m vx_bar) keeps the cap.
+            for (u, x) in self.u_bar.iter_mut().zip(&self.x_bar) {
+                u[IDX_ACCEL] = u[IDX_ACCEL].min(p / x[0] * (1.0 - 1e-6));
+            }
         }
     }
 
@@ -522,7 +589,13 @@ impl MpcController {
     fn fill_qp(&mut self, x0: &StateVector, steer_prev: f64) {
         let n = self.config.horizon;
         let dt = self.config.dt_s;
-        self.qp.set_initial(x0, steer_prev);
+        // The QP works in arc length relative to the car, `s - s_0`: absolute arc lengths of
+        // thousands of metres next to states of order one would cost the interior point
+        // accuracy. Shifting `s` by `c` changes the affine term by `(A - I) e_s c`.
+        let c = x0[IDX_S];
+        let mut x0_rel = *x0;
+        x0_rel[IDX_S] = 0.0;
+        self.qp.set_initial(&x0_rel, steer_prev);
         for k in 0..n {
             let xb: [f64; NX] = self.x_bar[k].into();
             let ub: [f64; NU] = self.u_bar[k].into();
@@ -530,7 +603,8 @@ impl MpcController {
             let d = self.qp.dynamics_mut(k);
             *d.a = lin.a;
             *d.b = lin.b;
-            *d.d = lin.d;
+            *d.d = lin.d + lin.a.column(IDX_S) * c;
+            d.d[IDX_S] -= c;
             let mut ax_max = self.ax_max_m_s2;
             if let Some(p) = self.power_w_per_kg {
                 ax_max = ax_max.min(p / xb[0]);
@@ -544,7 +618,9 @@ impl MpcController {
             self.qp.set_input_reference(k, &self.u_ref[k]);
         }
         for k in 1..=n {
-            self.qp.set_state_reference(k, &self.x_ref[k]);
+            let mut xr = self.x_ref[k];
+            xr[IDX_S] -= c;
+            self.qp.set_state_reference(k, &xr);
             let s = self.x_ref[k][5];
             let hi = self.track.width_left(s) - self.edge_margin_m;
             let lo = -(self.track.width_right(s) - self.edge_margin_m);
@@ -555,14 +631,22 @@ impl MpcController {
 
     /// One control step without timing: returns the input to apply.
     fn step(&mut self, m: &Measurement) -> InputVector {
-        let x0 = self.estimate(m);
-        self.reference(x0[5]);
-        let steer_prev = self.last_steer_rad.unwrap_or(self.u_ref[0][IDX_STEER]);
+        let x_meas = self.estimate(m);
+        let steer_prev = match self.last_steer_rad {
+            Some(d) => d,
+            None => {
+                let t0 = self.plan.at_s(self.track.wrap_s(x_meas[IDX_S])).t_s;
+                self.plan.at_time(t0).steer_rad
+            }
+        };
         let accel_prev = if self.have_solution {
             self.applied.u[0][IDX_ACCEL]
         } else {
-            self.u_ref[0][IDX_ACCEL]
+            let t0 = self.plan.at_s(self.track.wrap_s(x_meas[IDX_S])).t_s;
+            self.plan.at_time(t0).a_x_m_s2
         };
+        let x0 = self.predict_delay(&x_meas, steer_prev, accel_prev);
+        self.reference(x0[5]);
         self.nominal(&x0);
         self.fill_qp(&x0, steer_prev);
         self.add_compensation(steer_prev, accel_prev);
@@ -570,15 +654,39 @@ impl MpcController {
         let solved = match self.solver.solve(&self.qp) {
             Ok(sol) => {
                 self.qp_times_s.push(sol.solve_time_s);
-                sol.status.is_solved() && sol.u.iter().all(|u| u.iter().all(|v| v.is_finite()))
+                let finite = sol.u.iter().all(|u| u.iter().all(|v| v.is_finite()));
+                let kinds = &mut self.failure_kinds;
+                match sol.status {
+                    QpStatus::Solved if finite => true,
+                    QpStatus::Solved => {
+                        kinds.numerical += 1;
+                        false
+                    }
+                    QpStatus::TimeLimit => {
+                        kinds.time_limit += 1;
+                        false
+                    }
+                    QpStatus::MaxIterations => {
+                        kinds.max_iterations += 1;
+                        false
+                    }
+                    _ => {
+                        kinds.numerical += 1;
+                        false
+                    }
+                }
             }
             Err(_) => {
                 self.qp_times_s.push(0.0);
+                self.failure_kinds.bad_data += 1;
                 false
             }
         };
         if solved {
             self.applied.copy_from(self.solver.solution());
+            for x in &mut self.applied.x {
+                x[IDX_S] += x0[IDX_S];
+            }
             self.have_solution = true;
             self.consecutive_failures = 0;
         } else {

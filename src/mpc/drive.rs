@@ -124,6 +124,8 @@ pub struct DriveOutcome {
     pub control_step_p99_ms: f64,
     /// Largest track slack of an applied solution (m).
     pub max_slack_m: f64,
+    /// Why the failed QPs failed.
+    pub failure_kinds: super::controller::FailureCounts,
     /// The recording and why the run stopped.
     pub run: SimRun,
 }
@@ -177,6 +179,7 @@ pub fn drive(
         control_step_median_ms: median,
         control_step_p99_ms: p99,
         max_slack_m: controller.max_slack_m(),
+        failure_kinds: controller.failure_counts(),
         run,
     })
 }

@@ -13,17 +13,317 @@ fn setup() -> (Track, VehicleParams, crate::plan::Plan) {
     (track, vehicle, plan)
 }
 
+/// A plan that the nominal plant is known to be able to follow: lap 2 of the baseline driver
+/// on the plant with `--effects none` (equivalent to the nominal model), resampled every
+/// metre from its truth channel. A curvature-optimal plan is not exactly feasible: its
+/// per-stage steady states do not match its own path through transients (in the chicane the
+/// path needs twice the planned steering), which the MPC cannot track to centimetres.
+fn recorded_plan(track: &Track, vehicle: &VehicleParams) -> crate::plan::Plan {
+    use crate::plan::{Plan, PlanMode, PlanSummary, SolveStatus};
+    use crate::sim::{BaselineConfig, plant::sx, run_baseline};
+    let effects = EffectsConfig::nominal(vehicle);
+    let mut cfg = BaselineConfig::default();
+    cfg.run.laps = 3;
+    let run = run_baseline(track, vehicle, &effects, &cfg, &mut |_, _| {}).unwrap();
+    assert_eq!(run.stop, StopReason::Completed);
+    let l = track.length_m();
+    let truth = &run.recording.truth;
+    // Unwrapped progress of every sample.
+    let mut s_tot = Vec::with_capacity(truth.len());
+    let mut acc = truth[0].frenet.s;
+    s_tot.push(acc);
+    for w in truth.windows(2) {
+        acc += track.ds_between(w[0].frenet.s, w[1].frenet.s);
+        s_tot.push(acc);
+    }
+    let n = (l / 1.0).round() as usize;
+    let h = l / n as f64;
+    let mut cols: Vec<[f64; 11]> = Vec::with_capacity(n + 1);
+    let mut j = 0;
+    for k in 0..=n {
+        let s = l + k as f64 * h;
+        while s_tot[j + 1] < s {
+            j += 1;
+        }
+        let w = (s - s_tot[j]) / (s_tot[j + 1] - s_tot[j]);
+        let (a, b) = (&truth[j], &truth[j + 1]);
+        let lin = |p: f64, q: f64| p + w * (q - p);
+        cols.push([
+            lin(a.t_s, b.t_s),
+            lin(a.state[sx::X], b.state[sx::X]),
+            lin(a.state[sx::Y], b.state[sx::Y]),
+            a.state[sx::PSI] + w * crate::sim::wrap_angle(b.state[sx::PSI] - a.state[sx::PSI]),
+            lin(a.frenet.e_y, b.frenet.e_y),
+            lin(a.e_psi_rad, a.e_psi_rad + crate::sim::wrap_angle(b.e_psi_rad - a.e_psi_rad)),
+            lin(a.state[sx::VX], b.state[sx::VX]),
+            lin(a.state[sx::VY], b.state[sx::VY]),
+            lin(a.state[sx::R], b.state[sx::R]),
+            lin(a.steer_rad, b.steer_rad),
+            lin(a.accel_cmd_m_s2, b.accel_cmd_m_s2),
+        ]);
+    }
+    let t0 = cols[0][0];
+    let lap_time = cols[n][0] - t0;
+    let col = |i: usize| cols[..n].iter().map(|c| c[i]).collect::<Vec<f64>>();
+    let t_s: Vec<f64> = cols[..n].iter().map(|c| c[0] - t0).collect();
+    let dt_s: Vec<f64> = (0..n).map(|k| cols[k + 1][0] - cols[k][0]).collect();
+    let s_m: Vec<f64> = (0..n).map(|k| k as f64 * h).collect();
+    Plan {
+        summary: PlanSummary {
+            mode: PlanMode::Curvature,
+            track: track.name().into(),
+            track_length_m: l,
+            stages: n,
+            ds_m: h,
+            lap_time_s: lap_time,
+            status: SolveStatus::NotSolved,
+            converged: true,
+            iterations: 0,
+            max_constraint_violation: 0.0,
+            optimality_residual: 0.0,
+            solve_seconds: 0.0,
+            qp_seconds: 0.0,
+            start_lap_time_s: None,
+            compensation: "none".into(),
+            max_steer_rate_rad_s: 0.0,
+            max_combined_accel_m_s2: 0.0,
+        },
+        kappa_1_m: s_m.iter().map(|&s| track.curvature(s)).collect(),
+        s_m,
+        x_m: col(1),
+        y_m: col(2),
+        psi_rad: col(3).into_iter().map(crate::sim::wrap_angle).collect(),
+        e_y_m: col(4),
+        e_psi_rad: col(5),
+        vx_m_s: col(6),
+        vy_m_s: col(7),
+        yaw_rate_rad_s: col(8),
+        steer_rad: col(9),
+        a_x_m_s2: col(10),
+        t_s,
+        dt_s,
+        mu_dvy_m_s2: vec![0.0; n],
+        mu_dyaw_rate_rad_s2: vec![0.0; n],
+        log: Vec::new(),
+    }
+}
+
 #[test]
-fn nominal_plant_tracks_the_plan_closely() {
-    let (track, vehicle, plan) = setup();
-    let config = DriveConfig {
+fn nominal_plant_tracks_a_feasible_reference_within_5_cm() {
+    let track = Track::builtin_default();
+    let vehicle = VehicleParams::builtin_default();
+    let plan = recorded_plan(&track, &vehicle);
+    let mut config = DriveConfig {
         effects: EffectsConfig::nominal(&vehicle),
         ..DriveConfig::default()
     };
+    if let Ok(v) = std::env::var("MAXIT") {
+        config.mpc.qp.max_iter = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("DELAY") {
+        config.mpc.delay_compensation_s = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("WEY") {
+        config.mpc.weights.w_x[4] = v.parse().unwrap();
+        config.mpc.weights.w_x_terminal[4] = v.parse().unwrap();
+    }
     let out = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
     eprintln!(
-        "stop {:?} laps {:?} tracking {:?} qp {:?} step {:?} slack {}",
-        out.run.stop, out.lap_times_s, out.tracking, out.qp, out.control_step_ms, out.max_slack_m
+        "stop {:?} laps {:?} (plan {:.3}) tracking {:?} qp {:?} step {:?} slack {}",
+        out.run.stop,
+        out.lap_times_s,
+        plan.lap_time_s(),
+        out.tracking,
+        out.qp,
+        out.control_step_ms,
+        out.max_slack_m
     );
+    let worst = out
+        .run
+        .recording
+        .truth
+        .iter()
+        .map(|t| ((t.frenet.e_y - plan.at_s(t.frenet.s).e_y_m).abs(), t.t_s, t.frenet.s))
+        .fold((0.0, 0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
+    eprintln!("worst {worst:?} failures {:?}", out.failure_kinds);
     assert_eq!(out.run.stop, StopReason::Completed);
+    assert_eq!(out.qp.failures, 0);
+    // The bound, on every sample of the lap (the truth channel at 100 Hz).
+    assert!(
+        out.tracking.max_e_y_m < 0.05,
+        "max |e_y - e_y,ref| = {:.3} m",
+        out.tracking.max_e_y_m
+    );
+}
+
+#[test]
+#[ignore = "diagnostic dump"]
+fn dump_nominal() {
+    let track = Track::builtin_default();
+    let vehicle = VehicleParams::builtin_default();
+    let k: f64 = std::env::var("GRIP").map(|v| v.parse().unwrap()).unwrap_or(1.0);
+    let plan = plan_curvature(
+        &track,
+        &vehicle,
+        &PlanConfig {
+            friction_circle: Some(k),
+            ..PlanConfig::default()
+        },
+    )
+    .unwrap();
+    let spec = std::env::var("EFFECTS").unwrap_or("none".into());
+    let config = DriveConfig {
+        effects: EffectsConfig::from_spec(&spec, &vehicle).unwrap(),
+        seed: 7,
+        ..DriveConfig::default()
+    };
+    let out = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
+    eprintln!("{}", out.run.stop.message());
+    use std::io::Write;
+    let mut f = std::fs::File::create("/tmp/x/dump.csv").unwrap();
+    writeln!(f, "t,s,ey,ey_ref,vx,vx_ref,epsi,epsi_ref,steer,steer_ref,ax,ax_ref,vxdot,grade").unwrap();
+    for t in &out.run.recording.truth {
+        let p = plan.at_s(t.frenet.s);
+        writeln!(
+            f,
+            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
+            t.t_s, t.frenet.s, t.frenet.e_y, p.e_y_m, t.state[3], p.vx_m_s, t.e_psi_rad,
+            p.e_psi_rad, t.steer_rad, p.steer_rad, t.accel_cmd_m_s2, p.a_x_m_s2, t.state_dot[3], track.grade_rad(t.frenet.s)
+        )
+        .unwrap();
+    }
+    eprintln!("{:?} {:?}", out.tracking, out.qp);
+}
+
+#[test]
+#[ignore = "diagnostic"]
+fn scan_grip() {
+    let track = Track::builtin_default();
+    let vehicle = VehicleParams::builtin_default();
+    for k in [1.0, 0.8, 0.6] {
+        let plan = plan_curvature(
+            &track,
+            &vehicle,
+            &PlanConfig {
+                friction_circle: Some(k),
+                ..PlanConfig::default()
+            },
+        )
+        .unwrap();
+        let config = DriveConfig {
+            effects: EffectsConfig::nominal(&vehicle),
+            ..DriveConfig::default()
+        };
+        let out = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
+        eprintln!(
+            "k {k} plan {:.2} stop {:?} laps {:?} ey {:?} max {:.3} vx {:?} psi {:?} qp {:?} step {:?}",
+            plan.lap_time_s(),
+            out.run.stop,
+            out.lap_times_s,
+            out.tracking.e_y_m,
+            out.tracking.max_e_y_m,
+            out.tracking.e_vx_mps,
+            out.tracking.e_psi_rad,
+            out.qp,
+            out.control_step_ms
+        );
+    }
+}
+
+/// MPC-residual GP (outputs `mpc_dvy`, `mpc_dyaw_rate`) fitted on the recorded run, through the
+/// same path as the command line: recording -> raw log -> lap table -> residuals -> GP.
+pub(crate) fn fit_mpc_gp(
+    track: &Track,
+    vehicle: &VehicleParams,
+    run: &crate::sim::SimRun,
+) -> crate::gp::GpModel {
+    use crate::gp::{GpConfig, GpModel, GpNames};
+    use crate::log::{ProcessConfig, process::process_log};
+    use crate::residual::{LapData, ResidualConfig, compute};
+    let raw = crate::sim::io::to_raw_log(&run.recording);
+    let path = std::path::Path::new("mpc-lap.mcap");
+    let done = process_log(path, raw, track, &ProcessConfig::default()).unwrap();
+    let df = done.table.to_dataframe().unwrap();
+    let data = LapData::from_dataframe(&df, path).unwrap();
+    let model = crate::vehicle::Model::new(vehicle);
+    let res = compute(&data, &model, &ResidualConfig::default()).unwrap();
+    let features = ["vx", "vy", "yaw_rate", "steer", "accel_cmd"];
+    let cols: Vec<Vec<f64>> = features
+        .iter()
+        .map(|f| res.set.column(f).unwrap().to_vec())
+        .collect();
+    let outputs = vec![res.set.mpc[1].clone(), res.set.mpc[2].clone()];
+    let names = GpNames::new(&features, &["mpc_dvy", "mpc_dyaw_rate"]);
+    GpModel::fit(&cols, &outputs, &names, &GpConfig::default())
+        .unwrap()
+        .0
+}
+
+#[test]
+fn gp_from_a_previous_lap_reduces_the_tracking_error_on_the_real_car() {
+    let track = Track::builtin_default();
+    let vehicle = VehicleParams::builtin_default();
+    let grip: f64 = std::env::var("GRIP").map(|v| v.parse().unwrap()).unwrap_or(0.8);
+    // A curvature-optimal plan at 80 % of the nominal grip (as the baseline driver): the real
+    // car brakes worse than the nominal model (brake balance, load transfer), so a plan at the
+    // nominal limit runs wide at the first hairpin whatever the controller.
+    let plan = plan_curvature(
+        &track,
+        &vehicle,
+        &PlanConfig {
+            friction_circle: Some(grip),
+            ..PlanConfig::default()
+        },
+    )
+    .unwrap();
+    let mut config = DriveConfig {
+        effects: EffectsConfig::real_car(),
+        seed: 7,
+        // Two laps: ingest keeps complete laps only, and the 20 Hz resampling of a run that
+        // stops on the line falls a few metres short of it.
+        laps: 2,
+        ..DriveConfig::default()
+    };
+    if let Ok(v) = std::env::var("DELAY") {
+        config.mpc.delay_compensation_s = v.parse().unwrap();
+    }
+    if let Ok(v) = std::env::var("WEY") {
+        config.mpc.weights.w_x[4] = v.parse().unwrap();
+        config.mpc.weights.w_x_terminal[4] = v.parse().unwrap();
+    }
+    let nominal = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
+    eprintln!(
+        "nominal run: {} failures {:?} tracking {:?}",
+        nominal.run.stop.message(),
+        nominal.failure_kinds,
+        nominal.tracking
+    );
+    let t0 = std::time::Instant::now();
+    let gp = fit_mpc_gp(&track, &vehicle, &nominal.run);
+    eprintln!("GP fit {:.1} s, {} rows", t0.elapsed().as_secs_f64(), gp.n_train());
+    let with_gp = drive(&track, &vehicle, &plan, Some(gp), &config, &mut |_, _| {}).unwrap();
+    for (name, o) in [("nominal", &nominal), ("gp", &with_gp)] {
+        eprintln!(
+            "{name}: stop {:?} laps {:?} e_y {:.4} +- {:.4} (max {:.3}) e_vx {:.4} +- {:.4} e_psi {:.5} +- {:.5} qp {:?} step {:.3} ms",
+            o.run.stop,
+            o.lap_times_s,
+            o.tracking.e_y_m.mean,
+            o.tracking.e_y_m.std,
+            o.tracking.max_e_y_m,
+            o.tracking.e_vx_mps.mean,
+            o.tracking.e_vx_mps.std,
+            o.tracking.e_psi_rad.mean,
+            o.tracking.e_psi_rad.std,
+            o.qp,
+            o.control_step_ms.mean,
+        );
+    }
+    assert_eq!(nominal.run.stop, StopReason::Completed);
+    assert_eq!(with_gp.run.stop, StopReason::Completed);
+    assert!(
+        with_gp.tracking.e_y_m.mean < nominal.tracking.e_y_m.mean,
+        "GP-MPC mean |e_y| {:.4} m vs nominal {:.4} m",
+        with_gp.tracking.e_y_m.mean,
+        nominal.tracking.e_y_m.mean
+    );
 }
