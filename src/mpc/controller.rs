@@ -129,7 +129,8 @@ impl MpcConfig {
                 "a positive rate in rad/s (infinite: no bound)",
             );
         }
-        if !(self.delay_compensation_s.is_finite() && (0.0..=1.0).contains(&self.delay_compensation_s))
+        if !(self.delay_compensation_s.is_finite()
+            && (0.0..=1.0).contains(&self.delay_compensation_s))
         {
             return bad(
                 "delay_compensation_s (--delay-compensation-s)",

@@ -6,13 +6,6 @@ use crate::sim::{EffectsConfig, StopReason};
 use crate::track::Track;
 use crate::vehicle::VehicleParams;
 
-fn setup() -> (Track, VehicleParams, crate::plan::Plan) {
-    let track = Track::builtin_default();
-    let vehicle = VehicleParams::builtin_default();
-    let plan = plan_curvature(&track, &vehicle, &PlanConfig::default()).unwrap();
-    (track, vehicle, plan)
-}
-
 /// A plan that the nominal plant is known to be able to follow: lap 2 of the baseline driver
 /// on the plant with `--effects none` (equivalent to the nominal model), resampled every
 /// metre from its truth channel. A curvature-optimal plan is not exactly feasible: its
@@ -54,7 +47,10 @@ fn recorded_plan(track: &Track, vehicle: &VehicleParams) -> crate::plan::Plan {
             lin(a.state[sx::Y], b.state[sx::Y]),
             a.state[sx::PSI] + w * crate::sim::wrap_angle(b.state[sx::PSI] - a.state[sx::PSI]),
             lin(a.frenet.e_y, b.frenet.e_y),
-            lin(a.e_psi_rad, a.e_psi_rad + crate::sim::wrap_angle(b.e_psi_rad - a.e_psi_rad)),
+            lin(
+                a.e_psi_rad,
+                a.e_psi_rad + crate::sim::wrap_angle(b.e_psi_rad - a.e_psi_rad),
+            ),
             lin(a.state[sx::VX], b.state[sx::VX]),
             lin(a.state[sx::VY], b.state[sx::VY]),
             lin(a.state[sx::R], b.state[sx::R]),
@@ -140,7 +136,13 @@ fn nominal_plant_tracks_a_feasible_reference_within_5_cm() {
         .recording
         .truth
         .iter()
-        .map(|t| ((t.frenet.e_y - plan.at_s(t.frenet.s).e_y_m).abs(), t.t_s, t.frenet.s))
+        .map(|t| {
+            (
+                (t.frenet.e_y - plan.at_s(t.frenet.s).e_y_m).abs(),
+                t.t_s,
+                t.frenet.s,
+            )
+        })
         .fold((0.0, 0.0, 0.0), |a, b| if b.0 > a.0 { b } else { a });
     eprintln!("worst {worst:?} failures {:?}", out.failure_kinds);
     assert_eq!(out.run.stop, StopReason::Completed);
@@ -153,80 +155,6 @@ fn nominal_plant_tracks_a_feasible_reference_within_5_cm() {
         "max |e_y - e_y,ref| = {:.3} m",
         out.tracking.max_e_y_m
     );
-}
-
-#[test]
-#[ignore = "diagnostic dump"]
-fn dump_nominal() {
-    let track = Track::builtin_default();
-    let vehicle = VehicleParams::builtin_default();
-    let k: f64 = std::env::var("GRIP").map(|v| v.parse().unwrap()).unwrap_or(1.0);
-    let plan = plan_curvature(
-        &track,
-        &vehicle,
-        &PlanConfig {
-            friction_circle: Some(k),
-            ..PlanConfig::default()
-        },
-    )
-    .unwrap();
-    let spec = std::env::var("EFFECTS").unwrap_or("none".into());
-    let config = DriveConfig {
-        effects: EffectsConfig::from_spec(&spec, &vehicle).unwrap(),
-        seed: 7,
-        ..DriveConfig::default()
-    };
-    let out = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
-    eprintln!("{}", out.run.stop.message());
-    use std::io::Write;
-    let mut f = std::fs::File::create("/tmp/x/dump.csv").unwrap();
-    writeln!(f, "t,s,ey,ey_ref,vx,vx_ref,epsi,epsi_ref,steer,steer_ref,ax,ax_ref,vxdot,grade").unwrap();
-    for t in &out.run.recording.truth {
-        let p = plan.at_s(t.frenet.s);
-        writeln!(
-            f,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{}",
-            t.t_s, t.frenet.s, t.frenet.e_y, p.e_y_m, t.state[3], p.vx_m_s, t.e_psi_rad,
-            p.e_psi_rad, t.steer_rad, p.steer_rad, t.accel_cmd_m_s2, p.a_x_m_s2, t.state_dot[3], track.grade_rad(t.frenet.s)
-        )
-        .unwrap();
-    }
-    eprintln!("{:?} {:?}", out.tracking, out.qp);
-}
-
-#[test]
-#[ignore = "diagnostic"]
-fn scan_grip() {
-    let track = Track::builtin_default();
-    let vehicle = VehicleParams::builtin_default();
-    for k in [1.0, 0.8, 0.6] {
-        let plan = plan_curvature(
-            &track,
-            &vehicle,
-            &PlanConfig {
-                friction_circle: Some(k),
-                ..PlanConfig::default()
-            },
-        )
-        .unwrap();
-        let config = DriveConfig {
-            effects: EffectsConfig::nominal(&vehicle),
-            ..DriveConfig::default()
-        };
-        let out = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
-        eprintln!(
-            "k {k} plan {:.2} stop {:?} laps {:?} ey {:?} max {:.3} vx {:?} psi {:?} qp {:?} step {:?}",
-            plan.lap_time_s(),
-            out.run.stop,
-            out.lap_times_s,
-            out.tracking.e_y_m,
-            out.tracking.max_e_y_m,
-            out.tracking.e_vx_mps,
-            out.tracking.e_psi_rad,
-            out.qp,
-            out.control_step_ms
-        );
-    }
 }
 
 /// MPC-residual GP (outputs `mpc_dvy`, `mpc_dyaw_rate`) fitted on the recorded run, through the
@@ -247,25 +175,34 @@ pub(crate) fn fit_mpc_gp(
     let model = crate::vehicle::Model::new(vehicle);
     let res = compute(&data, &model, &ResidualConfig::default()).unwrap();
     let features = ["vx", "vy", "yaw_rate", "steer", "accel_cmd"];
+    // Every third row of the complete laps (about 700 per lap): enough to learn a smooth
+    // residual, and it keeps the fit and the 30 predictions per step cheap in a debug build.
+    let rows: Vec<usize> = (0..res.set.len())
+        .filter(|&i| res.set.lap_complete[i] && i % 3 == 0)
+        .collect();
+    let pick = |v: &[f64]| rows.iter().map(|&i| v[i]).collect::<Vec<f64>>();
     let cols: Vec<Vec<f64>> = features
         .iter()
-        .map(|f| res.set.column(f).unwrap().to_vec())
+        .map(|f| pick(res.set.column(f).unwrap()))
         .collect();
-    let outputs = vec![res.set.mpc[1].clone(), res.set.mpc[2].clone()];
+    let outputs = vec![pick(&res.set.mpc[1]), pick(&res.set.mpc[2])];
     let names = GpNames::new(&features, &["mpc_dvy", "mpc_dyaw_rate"]);
-    GpModel::fit(&cols, &outputs, &names, &GpConfig::default())
-        .unwrap()
-        .0
+    let config = GpConfig {
+        restarts: 1,
+        ..GpConfig::default()
+    };
+    GpModel::fit(&cols, &outputs, &names, &config).unwrap().0
 }
 
 #[test]
 fn gp_from_a_previous_lap_reduces_the_tracking_error_on_the_real_car() {
     let track = Track::builtin_default();
     let vehicle = VehicleParams::builtin_default();
-    let grip: f64 = std::env::var("GRIP").map(|v| v.parse().unwrap()).unwrap_or(0.8);
-    // A curvature-optimal plan at 80 % of the nominal grip (as the baseline driver): the real
-    // car brakes worse than the nominal model (brake balance, load transfer), so a plan at the
-    // nominal limit runs wide at the first hairpin whatever the controller.
+    // A curvature-optimal plan at 60 % of the nominal grip: the real car brakes and exits
+    // corners worse than the nominal model (brake balance, load transfer, combined slip); at
+    // 80 % and more the nominal MPC spins out of the first hairpin, so there is no lap to
+    // learn from.
+    let grip = 0.6;
     let plan = plan_curvature(
         &track,
         &vehicle,
@@ -278,28 +215,27 @@ fn gp_from_a_previous_lap_reduces_the_tracking_error_on_the_real_car() {
     let mut config = DriveConfig {
         effects: EffectsConfig::real_car(),
         seed: 7,
-        // Two laps: ingest keeps complete laps only, and the 20 Hz resampling of a run that
-        // stops on the line falls a few metres short of it.
+        // The data run drives two laps: ingest keeps complete laps only, and the 20 Hz
+        // resampling of a run that stops on the line falls a few metres short of it.
         laps: 2,
         ..DriveConfig::default()
     };
-    if let Ok(v) = std::env::var("DELAY") {
-        config.mpc.delay_compensation_s = v.parse().unwrap();
-    }
-    if let Ok(v) = std::env::var("WEY") {
-        config.mpc.weights.w_x[4] = v.parse().unwrap();
-        config.mpc.weights.w_x_terminal[4] = v.parse().unwrap();
-    }
-    let nominal = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
+    let data = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
     eprintln!(
-        "nominal run: {} failures {:?} tracking {:?}",
-        nominal.run.stop.message(),
-        nominal.failure_kinds,
-        nominal.tracking
+        "data run: {} failures {:?} tracking {:?}",
+        data.run.stop.message(),
+        data.failure_kinds,
+        data.tracking
     );
     let t0 = std::time::Instant::now();
-    let gp = fit_mpc_gp(&track, &vehicle, &nominal.run);
-    eprintln!("GP fit {:.1} s, {} rows", t0.elapsed().as_secs_f64(), gp.n_train());
+    let gp = fit_mpc_gp(&track, &vehicle, &data.run);
+    config.laps = 1;
+    let nominal = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
+    eprintln!(
+        "GP fit {:.1} s, {} rows",
+        t0.elapsed().as_secs_f64(),
+        gp.n_train()
+    );
     let with_gp = drive(&track, &vehicle, &plan, Some(gp), &config, &mut |_, _| {}).unwrap();
     for (name, o) in [("nominal", &nominal), ("gp", &with_gp)] {
         eprintln!(
