@@ -10,7 +10,8 @@
 //! flying lap. The controller runs at `run.control_rate_hz` (20 Hz) through the plant's
 //! actuators, so the plant's control latency, steering lag and rate limit all act. Leaving the
 //! track (or spinning, stalling) ends the run with [`crate::sim::StopReason`], whose message
-//! says where; the recording up to there is kept.
+//! says where; the recording up to there is kept. A completed run is recorded [`RUN_OUT_S`]
+//! past the line, so that the last lap ingests as complete.
 //!
 //! Tracking errors (the paper's Table II): at every recorded sample, the absolute difference
 //! between the car's true state (the truth channel; the measurement when truth is not
@@ -24,7 +25,9 @@ use super::controller::{MpcConfig, MpcController};
 use crate::gp::GpModel;
 use crate::plan::Plan;
 use crate::sim::plant::sx;
-use crate::sim::{self, Command, EffectsConfig, Plant, PlantConfig, RunConfig, SimRun, wrap_angle};
+use crate::sim::{
+    self, Command, EffectsConfig, Plant, PlantConfig, RunConfig, SimRun, StopReason, wrap_angle,
+};
 use crate::track::Track;
 use crate::vehicle::VehicleParams;
 
@@ -167,14 +170,19 @@ pub fn drive(
         .max_time_s
         .unwrap_or(config.laps as f64 * track.length_m() / 5.0);
     controller.reserve_steps((max_time * rate).ceil() as usize + 2);
-    let run = sim::run(&mut plant, &mut controller, &run_config, progress)?;
+    let mut run = sim::run(&mut plant, &mut controller, &run_config, progress)?;
+    // Statistics over the laps, not the run-out.
     let tracking = tracking_errors(track, plan, &run);
+    let qp = controller.stats();
+    if run.stop == StopReason::Completed {
+        run_out(&mut plant, &mut controller, &run_config, &mut run);
+    }
     let steps = controller.control_step_times_s();
     let (median, p99, _) = super::controller::quantiles_ms(steps);
     Ok(DriveOutcome {
         lap_times_s: run.lap_times_s.clone(),
         tracking,
-        qp: controller.stats(),
+        qp,
         control_step_ms: MeanStd::of(steps.iter().map(|t| t * 1e3)),
         control_step_median_ms: median,
         control_step_p99_ms: p99,
@@ -182,6 +190,56 @@ pub fn drive(
         failure_kinds: controller.failure_counts(),
         run,
     })
+}
+
+/// Time the car keeps driving after the last lap, recorded (s): the lap table keeps only laps
+/// whose end it sees, and its 20 Hz resampling of a log that stops on the line falls a few
+/// metres short of it.
+pub const RUN_OUT_S: f64 = 1.0;
+
+/// Drives [`RUN_OUT_S`] past the end of a completed run, recording as [`sim::run`] does (the
+/// lap times and the stop reason stay those of the run).
+fn run_out(
+    plant: &mut Plant<'_>,
+    controller: &mut MpcController,
+    config: &RunConfig,
+    run: &mut SimRun,
+) {
+    let rate = 1.0 / plant.dt_s();
+    let n_ctrl = (rate / config.control_rate_hz).round() as u64;
+    let n_state = (rate / config.state_rate_hz).round() as u64;
+    let steps = (RUN_OUT_S * rate).round() as u64;
+    let rec = &mut run.recording;
+    for _ in 0..steps {
+        let k = plant.steps();
+        let t = plant.time_s();
+        let ctrl_due = k.is_multiple_of(n_ctrl);
+        let rec_due = k.is_multiple_of(n_state);
+        if ctrl_due || rec_due {
+            let meas = plant.measure();
+            if rec_due {
+                rec.state.push(meas);
+            }
+            if ctrl_due {
+                let cmd = sim::Controller::control(controller, t, &meas);
+                if !(cmd.steer_rad.is_finite() && cmd.accel_m_s2.is_finite()) {
+                    return;
+                }
+                plant.issue(cmd);
+                rec.control.push(sim::ControlRecord {
+                    t_s: t,
+                    steer_rad: cmd.steer_rad,
+                    accel_m_s2: cmd.accel_m_s2,
+                });
+            }
+        }
+        if let Some(tr) = plant.step(rec_due && config.record_truth) {
+            rec.truth.push(tr);
+        }
+        if plant.state().iter().any(|v| !v.is_finite()) {
+            return;
+        }
+    }
 }
 
 /// Puts the car on the plan at `s = 0` in the plan's state, its inputs settled.
