@@ -262,3 +262,77 @@ fn gp_from_a_previous_lap_reduces_the_tracking_error_on_the_real_car() {
         nominal.tracking.e_y_m.mean
     );
 }
+
+#[test]
+fn controller_qp_in_a_hairpin_agrees_with_clarabel() {
+    use crate::mpc::qp::sparse::solve_with_clarabel;
+    use crate::mpc::qp::{IDX_EY, QpSettings, QpSolver};
+    use crate::sim::{Controller, Plant, PlantConfig};
+    let track = Track::builtin_default();
+    let vehicle = VehicleParams::builtin_default();
+    let plan = plan_curvature(
+        &track,
+        &vehicle,
+        &PlanConfig {
+            friction_circle: Some(0.6),
+            ..PlanConfig::default()
+        },
+    )
+    .unwrap();
+    let n = 10;
+    let config = MpcConfig {
+        horizon: n,
+        ..MpcConfig::default()
+    };
+    let mut ctrl = MpcController::new(&track, &vehicle, &plan, None, &config).unwrap();
+    let fx = EffectsConfig::real_car();
+    let mut plant = Plant::new(&track, &vehicle, &fx, &PlantConfig::default()).unwrap();
+    drive::start_on_plan(&mut plant, &track, &plan);
+    // Drive into the first hairpin (s ~ 1180 m): braking, full lock range, the track edge
+    // near, a nominal trajectory from the shifted previous solution.
+    while plant.frenet().s < 1170.0 {
+        if plant.steps() % 25 == 0 {
+            let m = plant.measure();
+            let cmd = ctrl.control(plant.time_s(), &m);
+            plant.issue(cmd);
+        }
+        plant.step(false);
+    }
+    let qp = ctrl.last_qp().clone();
+    let mut solver = QpSolver::new(n, QpSettings::default()).unwrap();
+    let sol = solver.solve(&qp).unwrap().clone();
+    assert!(sol.status.is_solved(), "{:?}", sol.status);
+    let r = solve_with_clarabel(&qp, 1e-10).unwrap();
+    assert_eq!(r.status, clarabel::solver::SolverStatus::Solved);
+    let diff = |i: usize| {
+        sol.u
+            .iter()
+            .zip(&r.u)
+            .map(|(a, b)| (a[i] - b[i]).abs())
+            .fold(0.0, f64::max)
+    };
+    let (dsteer, daccel) = (diff(0), diff(1));
+    let dey = sol
+        .x
+        .iter()
+        .zip(&r.x)
+        .map(|(a, b)| (a[IDX_EY] - b[IDX_EY]).abs())
+        .fold(0.0, f64::max);
+    eprintln!(
+        "dsteer {dsteer:e} daccel {daccel:e} dey {dey:e} cost {} vs {}",
+        sol.cost, r.cost
+    );
+    // Both solvers stop at relative gaps of 1e-9..1e-10. The steering has the curvature of
+    // w_ddelta = 1e4, so 1e-6 rad (the benchmark's accuracy target); a_x is curved only
+    // through vx and s (weights 1 and 0.1 times dt^2), about 1e-3, so a cost gap of 1e-8
+    // allows sqrt(2e-8 / 1e-3) ~ 5e-6 m/s^2: 1e-5.
+    assert!(dsteer < 1e-6, "steer differs by {dsteer:e} rad");
+    assert!(daccel < 1e-5, "a_x differs by {daccel:e} m/s^2");
+    assert!(dey < 1e-6, "e_y differs by {dey:e} m");
+    assert!(
+        (sol.cost - r.cost).abs() <= 1e-7 * r.cost.abs().max(1.0),
+        "{} vs {}",
+        sol.cost,
+        r.cost
+    );
+}
