@@ -28,10 +28,13 @@
 //! ## Convergence test
 //! At an accepted point with the QP's multipliers, the KKT residual: primal infeasibility
 //! `max(|c_E|_inf, |max(c_I, 0)|_inf) <= tol_feasibility`, stationarity
-//! `|grad f + J_E^T lambda + J_I^T mu|_inf <= tol_stationarity` over the variables not held
-//! by an active bound (at a bound only the component pushing outwards is allowed), and
-//! complementarity `max |mu_i c_I,i| <= tol_complementarity`; `mu >= 0` holds by construction.
-//! All in the problem's scaled units.
+//! `|grad f + J_E^T lambda + J_I^T mu + z_u - z_l|_inf <= tol_stationarity` with `z_u, z_l`
+//! the QP's multipliers of the variable bounds, and complementarity
+//! `max(|mu_i c_I,i|, z_u,i (u_i - w_i), z_l,i (w_i - l_i)) <= tol_complementarity`;
+//! `mu, z >= 0` hold by construction. All in the problem's scaled units. The multipliers are
+//! those of the last QP: at a step of length `|d|` they satisfy the NLP's stationarity up to
+//! `O(|d|^2)` (Nocedal & Wright, Thm. 18.1), so a converged verdict is always certified at the
+//! returned point with its own constraint values and derivatives.
 //!
 //! ## Guarantees
 //! For a trust-region Sl1QP with a bounded, positive semidefinite `H` and a penalty that stays
@@ -178,6 +181,11 @@ pub struct SqpSettings {
     pub eigenvalue_floor: f64,
     /// Block convexification.
     pub convexification: Convexification,
+    /// One trust box per stage instead of one for all variables (experimental: on the
+    /// stadium and the built-in circuit it stalls with small boxes where the classical
+    /// single box converges, so it is off by default).
+    #[serde(default)]
+    pub stage_trust_regions: bool,
 }
 
 impl Default for SqpSettings {
@@ -193,6 +201,7 @@ impl Default for SqpSettings {
             penalty_init: 1.0,
             eigenvalue_floor: 1e-8,
             convexification: Convexification::Clip,
+            stage_trust_regions: false,
         }
     }
 }
@@ -342,6 +351,9 @@ struct QpOut {
     d: Vec<f64>,
     lam_eq: Vec<f64>,
     mu_in: Vec<f64>,
+    /// Multipliers of the variable bounds `[upper, lower]` per variable (0 where the trust
+    /// region, not the bound, was the box row).
+    z_box: Vec<[f64; 2]>,
     iterations: u32,
     seconds: f64,
 }
@@ -443,7 +455,26 @@ fn solve_qp(
     if !sol.x.iter().all(|v| v.is_finite()) {
         return Ok(None);
     }
+    let box0 = me + mi + (2 * me + mi);
     Ok(Some(QpOut {
+        // A box row is the variable bound only where the bound is the tighter of the two;
+        // a trust-region multiplier is no multiplier of the NLP, so it is dropped (and the
+        // KKT residual then shows the gradient the trust region held back).
+        z_box: (0..n)
+            .map(|i| {
+                let up = if upper[i] - w[i] <= radius[i] {
+                    sol.z[box0 + 2 * i].max(0.0)
+                } else {
+                    0.0
+                };
+                let dn = if w[i] - lower[i] <= radius[i] {
+                    sol.z[box0 + 2 * i + 1].max(0.0)
+                } else {
+                    0.0
+                };
+                [up, dn]
+            })
+            .collect(),
         d: sol.x[..n].to_vec(),
         lam_eq: sol.z[..me].to_vec(),
         mu_in: sol.z[me..me + mi].iter().map(|v| v.max(0.0)).collect(),
@@ -452,7 +483,12 @@ fn solve_qp(
     }))
 }
 
-/// KKT residuals `(stationarity, complementarity)` at `w` with multipliers.
+/// KKT residuals `(stationarity, complementarity)` at `w` with multipliers `lam`, `mu` and
+/// the box multipliers `z_box` (`[upper, lower]` per variable) of the QP.
+///
+/// Stationarity is `|grad f + J_E^T lam + J_I^T mu + z_up - z_lo|_inf`, complementarity
+/// `max(|mu_i c_I,i|, z_up,i (upper_i - w_i), z_lo,i (w_i - lower_i))`. Using the QP's bound multipliers, not a distance-to-bound test, makes
+/// the verdict independent of how close the interior-point QP steps land to a bound.
 fn kkt(
     nlp: &impl Nlp,
     w: &[f64],
@@ -460,6 +496,7 @@ fn kkt(
     jac: &Jacobians,
     lam: &[f64],
     mu: &[f64],
+    z_box: &[[f64; 2]],
 ) -> (f64, f64) {
     let n = nlp.n();
     let mut gl = jac.grad.clone();
@@ -467,83 +504,17 @@ fn kkt(
     spmv_t(&jac.ineq, mu, &mut gl);
     let (lo, hi) = (nlp.lower(), nlp.upper());
     let mut stat = 0.0f64;
-    for i in 0..n {
-        // Active bound: within 1e-7 scaled units (interior-point steps stop just inside).
-        let at_lo = w[i] - lo[i] <= 1e-7;
-        let at_hi = hi[i] - w[i] <= 1e-7;
-        let r = if at_lo && gl[i] > 0.0 || at_hi && gl[i] < 0.0 {
-            0.0
-        } else {
-            gl[i].abs()
-        };
-        stat = stat.max(r);
-    }
-    let compl = vals
+    let mut compl = vals
         .c_in
         .iter()
         .zip(mu)
         .fold(0.0f64, |m, (c, u)| m.max((c * u).abs()));
+    for i in 0..n {
+        let [zu, zl] = z_box.get(i).copied().unwrap_or([0.0; 2]);
+        stat = stat.max((gl[i] + zu - zl).abs());
+        compl = compl.max(zu * (hi[i] - w[i])).max(zl * (w[i] - lo[i]));
+    }
     (stat, compl)
-}
-
-/// Minimum-norm correction `d = -J_A^T (J_A J_A^T + eps I)^{-1} r` of the residuals `r` of the
-/// rows `rows` (equalities, then active inequalities offset by `m_eq`), with the variables in
-/// `frozen` held (at a bound). Sparse Cholesky (faer): `J_A J_A^T` is banded.
-fn min_norm_correction(
-    n: usize,
-    jac: &Jacobians,
-    m_eq: usize,
-    rows: &[usize],
-    r: &[f64],
-    frozen: &[bool],
-) -> Option<Vec<f64>> {
-    use faer::sparse::{SparseColMat, Triplet};
-    let na = rows.len();
-    if na == 0 {
-        return Some(vec![0.0; n]);
-    }
-    let mut pos = vec![usize::MAX; m_eq + jac.ineq.iter().map(|t| t.0 + 1).max().unwrap_or(0)];
-    for (a, &row) in rows.iter().enumerate() {
-        pos[row] = a;
-    }
-    // Entries of J_A by column.
-    let mut by_col: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n];
-    for &(r0, c, v) in &jac.eq {
-        if pos[r0] != usize::MAX && !frozen[c] {
-            by_col[c].push((pos[r0], v));
-        }
-    }
-    for &(r0, c, v) in &jac.ineq {
-        let row = m_eq + r0;
-        if pos[row] != usize::MAX && !frozen[c] {
-            by_col[c].push((pos[row], v));
-        }
-    }
-    let mut trips = Vec::new();
-    for col in &by_col {
-        for &(a, va) in col {
-            for &(b, vb) in col {
-                if a >= b {
-                    trips.push(Triplet::new(a, b, va * vb));
-                }
-            }
-        }
-    }
-    for a in 0..na {
-        // 1e-10: keeps J_A J_A^T definite when rows are dependent, far below its O(1) entries.
-        trips.push(Triplet::new(a, a, 1e-10));
-    }
-    let m = SparseColMat::<usize, f64>::try_new_from_triplets(na, na, &trips).ok()?;
-    let llt = m.sp_cholesky(faer::Side::Lower).ok()?;
-    let mut y = faer::Mat::<f64>::from_fn(na, 1, |i, _| r[i]);
-    faer::linalg::solvers::Solve::solve_in_place(&llt, y.as_mut());
-    let mut d = vec![0.0; n];
-    for (c, col) in by_col.iter().enumerate() {
-        for &(a, v) in col {
-            d[c] -= v * y[(a, 0)];
-        }
-    }
-    d.iter().all(|v| v.is_finite()).then_some(d)
 }
 
 /// Per-stage split of the merit `f + rho (|c_E|_1 + |c_I^+|_1)`.
@@ -609,7 +580,9 @@ pub fn solve(
 ) -> Result<SqpResult, PlanError> {
     let start = Instant::now();
     let n = nlp.n();
-    let ns = nlp.n_stages();
+    let global_tr = !s.stage_trust_regions;
+    let ns = if global_tr { 1 } else { nlp.n_stages() };
+    let var_stage = |i: usize| if global_tr { 0 } else { nlp.var_stage(i) };
     let m_eq = nlp.m_eq();
     let (lo, hi) = (nlp.lower().to_vec(), nlp.upper().to_vec());
     let mut w: Vec<f64> = w0
@@ -620,6 +593,7 @@ pub fn solve(
     let (mut vals, mut jac) = nlp.jacobians(&w);
     let mut lam = vec![0.0; m_eq];
     let mut mu = vec![0.0; nlp.m_in()];
+    let mut z_box = vec![[0.0; 2]; n];
     let mut h = convexify(&nlp.hessian_blocks(&w, &lam, &mu), s);
     let mut delta = vec![s.trust_radius_init; ns];
     let mut rho = s.penalty_init;
@@ -644,7 +618,7 @@ pub fn solve(
     let mut converged = false;
     while iterations < limit {
         iterations += 1;
-        let radius: Vec<f64> = (0..n).map(|i| delta[nlp.var_stage(i)]).collect();
+        let radius: Vec<f64> = (0..n).map(|i| delta[var_stage(i)]).collect();
         let delta_max = delta.iter().fold(0.0f64, |m, v| m.max(*v));
         let merit = vals.f + rho * l1_infeasibility(&vals.c_eq, &vals.c_in);
         let qp = solve_qp(
@@ -679,11 +653,12 @@ pub fn solve(
             continue;
         };
         qp_failures = 0;
-        let d = &qp.d;
+        let d_own = qp.d.clone();
+        let d = &d_own[..];
         let step = d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let mut step_k = vec![0.0f64; ns];
         for (i, v) in d.iter().enumerate() {
-            let k = nlp.var_stage(i);
+            let k = var_stage(i);
             step_k[k] = step_k[k].max(v.abs());
         }
         // Predicted reduction of the merit by the QP model, by stage.
@@ -706,25 +681,25 @@ pub fn solve(
         let negligible = pred <= 1e-12 * (1.0 + merit.abs());
         let mut accepted_point = None;
         let mut soc = false;
+        let mut soc_qp: Option<QpOut> = None;
         if !negligible && ratio >= 0.05 && tmerit.is_finite() {
             accepted_point = Some((trial.clone(), tv.clone()));
         } else if !negligible && tmerit.is_finite() {
-            // Second-order correction (Nocedal & Wright eq. 18.57): a minimum-norm step back
-            // onto the linearised constraints, with the residuals of the trial point.
-            let mut rows: Vec<usize> = (0..m_eq).collect();
-            let mut rhs: Vec<f64> = tv.c_eq.clone();
-            for (r, c) in tv.c_in.iter().enumerate() {
-                if *c > 0.0 || qp.mu_in[r] > 0.0 {
-                    rows.push(m_eq + r);
-                    rhs.push(*c);
-                }
-            }
-            let frozen: Vec<bool> = (0..n)
-                .map(|i| trial[i] <= lo[i] + 1e-12 || trial[i] >= hi[i] - 1e-12)
+            // Second-order correction (Nocedal & Wright sec. 18.5, Fletcher's SOC for
+            // Sl1QP): the same QP with the constraint values shifted by the curvature error
+            // of the trial point, `c(w) -> c(w + d) - J d`, against the Maratos effect (the
+            // l1 merit rejecting good steps near a solution because the linearised constraints
+            // miss their O(|d|^2) curvature). One extra QP, only after a rejection.
+            let c_eq2: Vec<f64> = (0..m_eq)
+                .map(|r| tv.c_eq[r] - (r_eq[r] - vals.c_eq[r]))
                 .collect();
-            if let Some(dc) = min_norm_correction(n, &jac, m_eq, &rows, &rhs, &frozen) {
+            let c_in2: Vec<f64> = (0..tv.c_in.len())
+                .map(|r| tv.c_in[r] - (r_in[r] - vals.c_in[r]))
+                .collect();
+            if let Some(q2) = solve_qp(n, &h, &jac, &c_eq2, &c_in2, &w, &lo, &hi, &radius, rho)? {
+                qp_total += q2.seconds;
                 let trial2: Vec<f64> = (0..n)
-                    .map(|i| (trial[i] + dc[i]).clamp(lo[i], hi[i]))
+                    .map(|i| (w[i] + q2.d[i]).clamp(lo[i], hi[i]))
                     .collect();
                 let tv2 = nlp.values(&trial2);
                 let tmerit2 = tv2.f + rho * l1_infeasibility(&tv2.c_eq, &tv2.c_in);
@@ -733,6 +708,7 @@ pub fn solve(
                     soc = true;
                     ratio = ratio2;
                     accepted_point = Some((trial2, tv2));
+                    soc_qp = Some(q2);
                 }
             }
         }
@@ -744,6 +720,7 @@ pub fn solve(
         };
         qp_total += qp.seconds;
         let accepted = accepted_point.is_some();
+        let qp = soc_qp.unwrap_or(qp);
         if let Some((wn, _)) = accepted_point {
             w = wn;
             let (v2, j2) = nlp.jacobians(&w);
@@ -751,7 +728,8 @@ pub fn solve(
             jac = j2;
             lam = qp.lam_eq.clone();
             mu = qp.mu_in.clone();
-            let (st, co) = kkt(nlp, &w, &vals, &jac, &lam, &mu);
+            z_box = qp.z_box.clone();
+            let (st, co) = kkt(nlp, &w, &vals, &jac, &lam, &mu, &z_box);
             stat = st;
             compl = co;
             let viol = violation(&vals);
@@ -768,11 +746,12 @@ pub fn solve(
             }
         } else if negligible {
             // No model descent: check KKT here with the QP's multipliers.
-            let (st, co) = kkt(nlp, &w, &vals, &jac, &qp.lam_eq, &qp.mu_in);
+            let (st, co) = kkt(nlp, &w, &vals, &jac, &qp.lam_eq, &qp.mu_in, &qp.z_box);
             stat = st;
             compl = co;
             lam = qp.lam_eq.clone();
             mu = qp.mu_in.clone();
+            z_box = qp.z_box.clone();
             if violation(&vals) <= s.tol_feasibility
                 && stat <= s.tol_stationarity
                 && compl <= s.tol_complementarity
@@ -808,7 +787,7 @@ pub fn solve(
             let global_good = accepted && ratio > 0.75;
             let mut bad = vec![false; ns];
             let mut any_bad = false;
-            if !global_good {
+            if !global_good && !global_tr {
                 // Blame the fewest stages that carry half of the model's optimism (the
                 // positive part of predicted minus actual merit reduction), worst first.
                 let mut err: Vec<(usize, f64)> = (0..ns)
@@ -838,8 +817,12 @@ pub fn solve(
                 } else if bad[k] {
                     // Accepted with a fair ratio: hold the box of the stages at fault.
                 } else if global_poor && !any_bad {
-                    // No stage to blame: the classical rule, for the stages the box held.
-                    if limited {
+                    // No stage to blame: the classical rule. A rejected step shrinks the box
+                    // below the step actually taken (else the same step would be retried);
+                    // a poor accepted one halves the boxes that held it.
+                    if !accepted {
+                        delta[k] = 0.5 * step_k[k].min(delta[k]).max(s.trust_radius_min);
+                    } else if limited {
                         delta[k] *= 0.5;
                     }
                 } else if limited && accepted && ratio > 0.25 {
@@ -936,7 +919,7 @@ pub fn solve(
         let (v2, j2) = nlp.jacobians(&w);
         vals = v2;
         jac = j2;
-        let (st, co) = kkt(nlp, &w, &vals, &jac, &lam, &mu);
+        let (st, co) = kkt(nlp, &w, &vals, &jac, &lam, &mu, &z_box);
         stat = st;
         compl = co;
     }

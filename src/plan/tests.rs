@@ -34,7 +34,6 @@ pub(super) fn circle_track(r: f64, w: f64) -> Track {
 }
 
 /// A stadium: two straights of `l` m joined by half circles of radius `r`, `w` m each side.
-#[allow(dead_code)] // the stadium lap-time test is being written (issue 6)
 pub(super) fn stadium_track(l: f64, r: f64, w: f64) -> Track {
     let mut raw = RawTrack::default();
     let step = 2.0;
@@ -187,6 +186,8 @@ fn circle_time_optimal_runs_at_the_steady_state_limit() {
 #[ignore = "experiment: prints the SQP log on a track given by PITWALL_PLAN_TRACK"]
 fn experiment_time_plan() {
     let track = match std::env::var("PITWALL_PLAN_TRACK") {
+        Ok(n) if n == "circle" => circle_track(50.0, 5.0),
+        Ok(n) if n == "stadium" => stadium_track(200.0, 40.0, 5.0),
         Ok(n) => Track::from_csv(&shared_track(&n)).unwrap(),
         Err(_) => Track::builtin_default(),
     };
