@@ -133,12 +133,12 @@ fn curvature_then_time_then_single_warm_step() {
 #[test]
 fn bad_inputs_fail_with_a_message_and_no_output() {
     let dir = tempfile::tempdir().unwrap();
-    let track = write_circle(dir.path(), "circle.csv", 50.0, 1.2);
+    let track = write_circle(dir.path(), "circle.csv", 50.0, 1.0);
     let t = track.to_str().unwrap();
     let out = dir.path().join("never.parquet");
     let o_str = out.to_str().unwrap();
 
-    // The car (1.98 m + 2 x 0.2 m) does not fit on a 2.4 m track.
+    // The car (1.98 m + 2 x 0.2 m = 2.38 m) does not fit on a 2.0 m track.
     let o = pitwall(&["plan", "--track", t, "--mode", "curvature", "--out", o_str]);
     assert_eq!(o.status.code(), Some(2), "{}", show(&o));
     let err = String::from_utf8_lossy(&o.stderr);

@@ -68,6 +68,12 @@ use grid::{Grid, wrap_angle};
 use limits::PlanVehicle;
 use problem::{NU, NX, TimeProblem};
 
+/// Reads a number that JSON stored as `null` because it was NaN (serde_json writes NaN as
+/// null and refuses null for an `f64`).
+pub(crate) fn f64_or_nan<'de, D: serde::Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+    Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+}
+
 /// Which plan to make.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -184,7 +190,8 @@ pub struct PlanSummary {
     /// Largest violation of the dynamics and inequality constraints (scaled units; 0 for
     /// curvature plans, whose dynamics are not constrained).
     pub max_constraint_violation: f64,
-    /// KKT residual `max(stationarity, complementarity)` (NaN when not evaluated).
+    /// KKT residual `max(stationarity, complementarity)` (NaN when not evaluated; JSON null).
+    #[serde(deserialize_with = "f64_or_nan")]
     pub optimality_residual: f64,
     /// Wall time of the solve (s).
     pub solve_seconds: f64,

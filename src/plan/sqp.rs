@@ -241,14 +241,17 @@ pub struct IterationLog {
     /// Primal infeasibility at the current point.
     pub violation: f64,
     /// Stationarity residual (NaN before the first accepted step).
+    #[serde(deserialize_with = "super::f64_or_nan")]
     pub stationarity: f64,
     /// Complementarity residual.
+    #[serde(deserialize_with = "super::f64_or_nan")]
     pub complementarity: f64,
     /// Trust radius used for this step.
     pub trust_radius: f64,
     /// Penalty used for this step.
     pub penalty: f64,
     /// Actual over predicted merit reduction.
+    #[serde(deserialize_with = "super::f64_or_nan")]
     pub ratio: f64,
     /// Step length (scaled l_inf).
     pub step: f64,
@@ -990,7 +993,19 @@ mod tests {
 
     #[test]
     fn toy_problem_reaches_the_known_optimum() {
-        for start in [[3.0, -4.0], [0.0, 0.0], [-2.0, 1.0]] {
+        let s5 = 5f64.sqrt();
+        // The two KKT points: the minimum (1, 2)/sqrt(5) with lambda = sqrt(5) - 1 and the
+        // inequality inactive, and the end of the feasible arc where x0 - x1 = 0.5 meets the
+        // circle on the far side, x0 = (0.5 - sqrt(1.75))/2, a first-order KKT point
+        // (lambda < 0, mu > 0) at which the Lagrangian's curvature is negative. An SQP with a
+        // convexified Hessian converges to KKT points, not necessarily minima (module docs):
+        // from (3, -4) the trust-region path ends there.
+        let far = (0.5 - 1.75f64.sqrt()) / 2.0;
+        for (start, min) in [
+            ([3.0, -4.0], false),
+            ([0.0, 0.0], true),
+            ([-2.0, 1.0], true),
+        ] {
             let r = solve(&Toy, &start, &SqpSettings::default(), None, &mut |_| {}).unwrap();
             assert_eq!(
                 r.status,
@@ -998,15 +1013,29 @@ mod tests {
                 "from {start:?}: {:?}",
                 r.log
             );
-            let s5 = 5f64.sqrt();
             // 1e-5: stationarity tolerance 1e-6 with O(1) curvature.
-            assert!(
-                (r.w[0] - 1.0 / s5).abs() < 1e-5 && (r.w[1] - 2.0 / s5).abs() < 1e-5,
-                "{:?}",
-                r.w
-            );
-            // lambda = sqrt(5) - 1 from grad f + lambda grad c = 0.
-            assert!((r.lam_eq[0] - (s5 - 1.0)).abs() < 1e-4, "{:?}", r.lam_eq);
+            if min {
+                assert!(
+                    (r.w[0] - 1.0 / s5).abs() < 1e-5 && (r.w[1] - 2.0 / s5).abs() < 1e-5,
+                    "from {start:?}: {:?}",
+                    r.w
+                );
+                // lambda = sqrt(5) - 1 from grad f + lambda grad c = 0.
+                assert!((r.lam_eq[0] - (s5 - 1.0)).abs() < 1e-4, "{:?}", r.lam_eq);
+            } else {
+                assert!(
+                    (r.w[0] - far).abs() < 1e-5 && (r.w[1] - (far - 0.5)).abs() < 1e-5,
+                    "from {start:?}: {:?}",
+                    r.w
+                );
+                // grad f + lambda grad c + mu grad g = 0 at that point, solved by hand.
+                let (x0, x1) = (far, far - 0.5);
+                let lam = -(2.0 * (x0 - 1.0) + 2.0 * (x1 - 2.0)) / (2.0 * x0 + 2.0 * x1);
+                let mu = -(2.0 * (x0 - 1.0) + lam * 2.0 * x0);
+                assert!(mu > 0.0 && lam < 0.0);
+                assert!((r.lam_eq[0] - lam).abs() < 1e-4, "{:?} vs {lam}", r.lam_eq);
+                assert!((r.mu_in[0] - mu).abs() < 1e-4, "{:?} vs {mu}", r.mu_in);
+            }
         }
     }
 

@@ -256,3 +256,216 @@ fn experiment_time_plan() {
         t.summary.qp_seconds
     );
 }
+
+/// Largest error per state `[vx, vy, yaw_rate, e_psi, e_y]` (physical units) of the plan's
+/// stages against an independent integration of the nominal model: from each stage's state,
+/// RK4 in `s` (20 substeps per stage, on the full vehicle model with the power clamp and the
+/// track's own curvature, not the planner's grid or trapezoidal defects), the inputs linear in
+/// `s` between stages, compared with the next stage's state.
+fn forward_integration_errors(plan: &Plan, track: &Track, vehicle: &VehicleParams) -> [f64; NX] {
+    let model = crate::vehicle::Model::new(vehicle);
+    let n = plan.len();
+    let h = plan.summary.ds_m;
+    let l = plan.summary.track_length_m;
+    let mut worst = [0.0f64; NX];
+    for k in 0..n {
+        let k1 = (k + 1) % n;
+        let (u0, u1) = (plan.input(k), plan.input(k1));
+        let mu = [plan.mu_dvy_m_s2[k], plan.mu_dyaw_rate_rad_s2[k]];
+        let rhs = |s: f64, x: &[f64; NX]| -> [f64; NX] {
+            let a = ((s - plan.s_m[k]) / h).clamp(0.0, 1.0);
+            let u = [u0[0] + a * (u1[0] - u0[0]), u0[1] + a * (u1[1] - u0[1])];
+            let x6 = [x[0], x[1], x[2], x[3], x[4], s.rem_euclid(l)];
+            let f = model.derivatives(&model.params, track, &x6, &u);
+            let f = [f[0], f[1] + mu[0], f[2] + mu[1], f[3], f[4], f[5]];
+            std::array::from_fn(|i| f[i] / f[5])
+        };
+        let sub = 20;
+        let dh = h / sub as f64;
+        let mut x = plan.state(k);
+        let mut s = plan.s_m[k];
+        for _ in 0..sub {
+            let add = |x: &[f64; NX], d: &[f64; NX], c: f64| -> [f64; NX] {
+                std::array::from_fn(|i| x[i] + c * d[i])
+            };
+            let k1v = rhs(s, &x);
+            let k2v = rhs(s + 0.5 * dh, &add(&x, &k1v, 0.5 * dh));
+            let k3v = rhs(s + 0.5 * dh, &add(&x, &k2v, 0.5 * dh));
+            let k4v = rhs(s + dh, &add(&x, &k3v, dh));
+            x = std::array::from_fn(|i| {
+                x[i] + dh / 6.0 * (k1v[i] + 2.0 * k2v[i] + 2.0 * k3v[i] + k4v[i])
+            });
+            s += dh;
+        }
+        let next = plan.state(k1);
+        for i in 0..NX {
+            worst[i] = worst[i].max((x[i] - next[i]).abs());
+        }
+    }
+    worst
+}
+
+#[test]
+fn stadium_time_optimal_converges_integrates_and_warm_steps() {
+    let track = stadium_track(200.0, 40.0, 5.0);
+    let vehicle = VehicleParams::builtin_default();
+    let config = PlanConfig::default();
+    let curv = plan_curvature(&track, &vehicle, &config).unwrap();
+    let plan = plan_time(
+        &track,
+        &vehicle,
+        &config,
+        Start::Curvature,
+        &ZeroCompensation,
+        None,
+        &mut quiet(),
+    )
+    .unwrap();
+    assert!(plan.summary.converged, "{:?}", plan.summary);
+    assert!(plan.summary.max_constraint_violation <= config.sqp.tol_feasibility);
+    assert!(plan.summary.optimality_residual <= config.sqp.tol_stationarity);
+    assert!(
+        plan.lap_time_s() <= curv.lap_time_s(),
+        "time-optimal {} s slower than curvature-optimal {} s",
+        plan.lap_time_s(),
+        curv.lap_time_s()
+    );
+    // Dynamics: the plan's states follow from its inputs under the model up to the
+    // trapezoidal rule's truncation error. Halving the grid must shrink the per-stage error
+    // by at least 3x: the local error is O(h^3) (8x) on smooth stretches and O(h^2) (4x) at
+    // the straight-to-arc curvature jumps, less a margin because the two grids give two
+    // different optimal plans, not one trajectory sampled twice (measured: 3.9x on vx, 4.5-8x
+    // on the others). An NLP that did not satisfy its dynamics (or defects that were not the
+    // model's) would leave an error that does not shrink with h.
+    let err = forward_integration_errors(&plan, &track, &vehicle);
+    let fine_cfg = PlanConfig {
+        ds_m: 2.5,
+        ..config.clone()
+    };
+    let fine = plan_time(
+        &track,
+        &vehicle,
+        &fine_cfg,
+        Start::Curvature,
+        &ZeroCompensation,
+        None,
+        &mut quiet(),
+    )
+    .unwrap();
+    assert!(fine.summary.converged, "{:?}", fine.summary);
+    let err_fine = forward_integration_errors(&fine, &track, &vehicle);
+    eprintln!("forward integration errors: ds 5 m {err:?}, ds 2.5 m {err_fine:?}");
+    for i in 0..NX {
+        assert!(
+            err[i] >= 3.0 * err_fine[i],
+            "state {i}: error {} at ds 5 m, {} at 2.5 m",
+            err[i],
+            err_fine[i]
+        );
+    }
+    // And in absolute terms at 5 m, per stage: a few per cent of the states' ranges on this
+    // track (vx 20-40 m/s, vy +-2 m/s, yaw rate +-0.8 rad/s, e_psi +-0.2 rad, e_y +-4 m).
+    let bound = [0.05, 0.1, 0.02, 0.01, 0.05];
+    for i in 0..NX {
+        assert!(
+            err[i] < bound[i],
+            "state {i}: error {} >= {}",
+            err[i],
+            bound[i]
+        );
+    }
+
+    // The experiment's call: one warm step from the converged plan with a new compensation.
+    // It must return a usable plan, flagged, never an error.
+    let comp = compensation::FnCompensation {
+        f: |p: &StagePoint| [0.3 * p.x[2].signum(), 0.0],
+        label: "synthetic".into(),
+    };
+    let step = plan_time(
+        &track,
+        &vehicle,
+        &config,
+        Start::Warm(&plan),
+        &comp,
+        Some(1),
+        &mut quiet(),
+    )
+    .unwrap();
+    assert_eq!(step.summary.iterations, 1);
+    assert!(
+        matches!(
+            step.summary.status,
+            SolveStatus::StepLimit | SolveStatus::Converged
+        ),
+        "{:?}",
+        step.summary.status
+    );
+    assert!(!step.summary.converged || step.summary.status == SolveStatus::Converged);
+    assert!(step.vx_m_s.iter().all(|v| v.is_finite() && *v > 0.0));
+    assert!(step.lap_time_s().is_finite() && step.summary.max_constraint_violation.is_finite());
+    assert_eq!(step.summary.compensation, "synthetic");
+    assert!(step.mu_dvy_m_s2.iter().any(|v| *v != 0.0));
+}
+
+#[test]
+fn zero_gp_compensation_gives_the_nominal_plan() {
+    use crate::gp::{GpConfig, GpModel, GpNames, Hyperparameters};
+    let track = circle_track(60.0, 5.0);
+    let vehicle = VehicleParams::builtin_default();
+    let config = PlanConfig::default();
+    // A GP with the paper's features conditioned on zero targets at the curvature plan's
+    // stages (no standardisation: zero targets have no spread): its mean is exactly zero.
+    let curv = plan_curvature(&track, &vehicle, &config).unwrap();
+    let feats = ["vy", "yaw_rate", "steer"];
+    let pts = curv.stage_points();
+    let cols: Vec<Vec<f64>> = feats
+        .iter()
+        .map(|f| {
+            pts.iter()
+                .enumerate()
+                // Spread the points so the Gram matrix is well conditioned.
+                .map(|(i, p)| compensation::feature_value(f, p).unwrap() + 0.01 * i as f64)
+                .collect()
+        })
+        .collect();
+    let n = pts.len();
+    let hyper = Hyperparameters {
+        length_scales: vec![0.5, 0.2, 0.05],
+        signal_std: 1.0,
+        noise_std: 0.1,
+    };
+    let (gp, _) = GpModel::condition(
+        &cols,
+        &[vec![0.0; n], vec![0.0; n]],
+        &GpNames::new(&feats, &["plan_dvy", "plan_dyaw_rate"]),
+        &[hyper.clone(), hyper],
+        &GpConfig {
+            standardise: false,
+            ..GpConfig::default()
+        },
+    )
+    .unwrap();
+    let comp = compensation::GpCompensation::new(gp, "zero.gp").unwrap();
+    let solve = |c: &dyn PlanCompensation| {
+        plan_time(
+            &track,
+            &vehicle,
+            &config,
+            Start::Curvature,
+            c,
+            None,
+            &mut quiet(),
+        )
+        .unwrap()
+    };
+    let nominal = solve(&ZeroCompensation);
+    let with_gp = solve(&comp);
+    assert!(nominal.summary.converged && with_gp.summary.converged);
+    assert!(with_gp.mu_dvy_m_s2.iter().all(|v| *v == 0.0));
+    // Exact equality: a zero offset leaves every floating-point operation of the solve
+    // unchanged, so any difference would be a bug in how the compensation enters.
+    assert_eq!(nominal.lap_time_s(), with_gp.lap_time_s());
+    assert_eq!(nominal.vx_m_s, with_gp.vx_m_s);
+    assert_eq!(nominal.steer_rad, with_gp.steer_rad);
+    assert_eq!(with_gp.summary.compensation, "gp:zero.gp");
+}
