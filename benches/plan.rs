@@ -3,7 +3,8 @@
 //! (`../shared/bench/planner/README.md`), and the warm-started single update step on Tokyo.
 //!
 //! `cargo bench --bench plan` (release). `PITWALL_BENCH_TRACKS=Tokyo,Monza` picks a subset
-//! (file stems, comma separated); `PITWALL_BENCH_DS` sets the grid spacing (default 5 m).
+//! (file stems, comma separated); `PITWALL_BENCH_DS` sets the grid spacing (default 5 m);
+//! `PITWALL_BENCH_WARM_FULL=1` also solves the warm start to convergence.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -187,7 +188,14 @@ fn main() {
             f: |p: &StagePoint| [-0.05 * p.x[0] * p.x[2], 0.2 * p.x[2]],
             label: "synthetic: dvy = -0.05 vx r, dr = 0.2 r".into(),
         };
-        for (label, steps) in [("single step", Some(1)), ("to convergence", None)] {
+        // The warm solve to convergence takes as long as a cold one: only on request.
+        let full = std::env::var("PITWALL_BENCH_WARM_FULL").is_ok();
+        let runs: &[(&str, Option<usize>)] = if full {
+            &[("single step", Some(1)), ("to convergence", None)]
+        } else {
+            &[("single step", Some(1))]
+        };
+        for &(label, steps) in runs {
             let t = Instant::now();
             let mut quiet = |_: &IterationLog| {};
             match plan::plan_time(

@@ -447,8 +447,16 @@ fn solve_qp(
         .max_iter(200)
         .build()
         .map_err(|e| PlanError::Qp(format!("{e:?}")))?;
-    let mut solver = DefaultSolver::new(&p, &q, &a, &b, &cones, settings)
-        .map_err(|e| PlanError::Qp(format!("{e:?}")))?;
+    // Non-finite data (a model evaluated outside its domain by a wild warm start) or a setup
+    // the solver refuses is a failed QP, handled by shrinking the trust region, not an error
+    // of the whole solve: the caller still gets its start point back, flagged.
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    if !(finite(&p.nzval) && finite(&q) && finite(&a.nzval) && finite(&b)) {
+        return Ok(None);
+    }
+    let Ok(mut solver) = DefaultSolver::new(&p, &q, &a, &b, &cones, settings) else {
+        return Ok(None);
+    };
     solver.solve();
     let sol = &solver.solution;
     match sol.status {
