@@ -1,5 +1,7 @@
 //! Subcommand glue: one file per subcommand, each with `Args` and `run`.
 
+pub mod drive;
+pub mod experiment;
 pub mod features;
 pub mod gp;
 pub mod info;
