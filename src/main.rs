@@ -37,6 +37,8 @@ enum Command {
     Sysid(cli::sysid::Args),
     /// Plan a lap: curvature-optimal line or time-optimal trajectory.
     Plan(cli::plan::Args),
+    /// Find, name and fit the physical effects the model misses.
+    Diagnose(cli::diagnose::Args),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +53,7 @@ fn main() -> ExitCode {
         Command::Features(a) => cli::features::run(a),
         Command::Sysid(a) => cli::sysid::run(a),
         Command::Plan(a) => cli::plan::run(a),
+        Command::Diagnose(a) => cli::diagnose::run(a),
     };
     cli::finish(result)
 }

@@ -1,5 +1,6 @@
 //! Subcommand glue: one file per subcommand, each with `Args` and `run`.
 
+pub mod diagnose;
 pub mod features;
 pub mod gp;
 pub mod info;

@@ -1,0 +1,208 @@
+//! `pitwall diagnose`: laps + track + nominal vehicle -> the missing effects, named, fitted and
+//! scored on held-out laps; the augmented vehicle file and a report.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use serde_json::json;
+
+use pitwall::artefact::Header;
+use pitwall::diagnose::{self, DiagnoseConfig, Effect};
+use pitwall::residual::io as rio;
+use pitwall::track::Track;
+use pitwall::vehicle::VehicleParams;
+
+/// Find where the model and the laps disagree, name the missing physical effect
+/// (../shared/spec/EFFECTS.md), add it with fitted magnitude and show the gap shrink.
+#[derive(Debug, clap::Args)]
+pub struct Args {
+    /// Lap table (Parquet, from `pitwall ingest`).
+    pub laps: PathBuf,
+    /// Track CSV the laps were driven on (for the profiles' period and the track map)
+    /// [default: the built-in circuit].
+    #[arg(long)]
+    pub track: Option<PathBuf>,
+    /// Nominal vehicle file [default: data/vehicles/audi-tt-cup.toml, built in].
+    #[arg(long)]
+    pub vehicle: Option<PathBuf>,
+    /// Output directory: report, figures and the augmented `vehicle.toml`.
+    #[arg(long, default_value = "reports/diagnose")]
+    pub out: PathBuf,
+    /// Most effects to add (greedy rounds).
+    #[arg(long, default_value_t = 3)]
+    pub max_effects: usize,
+    /// Candidate effects, comma separated [default: all of EFFECTS.md].
+    #[arg(long)]
+    pub candidates: Option<String>,
+    /// Samples slower than this are not used (m/s).
+    #[arg(long, default_value_t = 5.0)]
+    pub min_speed: f64,
+    /// Knot spacing of the grade and bank profiles (m).
+    #[arg(long, default_value_t = 50.0)]
+    pub knot_spacing: f64,
+    /// Print a machine-readable summary on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn by_state(v: &[f64; 3]) -> serde_json::Value {
+    json!({"dvx": v[0], "dvy": v[1], "dyaw_rate": v[2]})
+}
+
+/// Runs `pitwall diagnose`.
+pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    let track = Track::load_or_default(args.track.as_deref()).with_context(|| {
+        format!(
+            "loading the track {}",
+            args.track
+                .as_ref()
+                .map_or("<built-in>".into(), |p| p.display().to_string())
+        )
+    })?;
+    let vehicle = VehicleParams::load_or_default(args.vehicle.as_deref())
+        .context("loading the vehicle file")?;
+    let data = rio::read_lap_table(&args.laps)
+        .with_context(|| format!("reading the lap table {}", args.laps.display()))?;
+    let mut config = DiagnoseConfig::new(track.length_m());
+    config.max_effects = args.max_effects;
+    config.min_speed_m_s = args.min_speed;
+    config.knot_spacing_m = args.knot_spacing;
+    if let Some(list) = &args.candidates {
+        config.candidates = list
+            .split(',')
+            .filter(|s| !s.trim().is_empty())
+            .map(Effect::parse)
+            .collect::<Result<_, _>>()
+            .context("--candidates")?;
+    }
+    config.validate().context("settings")?;
+    let pb = super::progress_bar(
+        (1 + config.candidates.len() * config.max_effects.max(1)) as u64,
+        "diagnose",
+    );
+    let d = diagnose::diagnose(&data, &vehicle, &config, &|m: &str| {
+        pb.set_message(m.to_string());
+        pb.inc(1);
+    })
+    .with_context(|| format!("diagnosing {}", args.laps.display()))?;
+    pb.finish_and_clear();
+
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let mut inputs: Vec<PathBuf> = vec![args.laps.clone()];
+    inputs.extend(args.vehicle.iter().cloned());
+    inputs.extend(args.track.iter().cloned());
+    let header = Header::new(diagnose::report::SCHEMA, diagnose::report::VERSION)
+        .with_inputs(&inputs)
+        .with_config(&config);
+    let loc = diagnose::locate(&data, &d, &config);
+    let written = diagnose::report::write(&args.out, &d, &loc, &data, &track, &header)
+        .context("writing the report")?;
+    // The augmented vehicle file (atomic write), validated before it is written.
+    let mut out_vehicle = d.vehicle.clone();
+    let mut vh = Header::new(
+        pitwall::vehicle::VEHICLE_SCHEMA,
+        pitwall::vehicle::VEHICLE_VERSION,
+    )
+    .with_inputs(&inputs);
+    vh.config = serde_json::Value::String(format!(
+        "pitwall diagnose: nominal parameters identified, effects added: {}",
+        if d.effects.is_empty() {
+            "none".to_string()
+        } else {
+            d.effects
+                .iter()
+                .map(|e| e.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        }
+    ));
+    out_vehicle.header = vh;
+    let vpath = args.out.join("vehicle.toml");
+    out_vehicle
+        .validate(&vpath)
+        .context("the augmented parameters do not make a valid vehicle file")?;
+    out_vehicle
+        .save(&vpath)
+        .with_context(|| format!("writing {}", vpath.display()))?;
+
+    for w in &d.warnings {
+        eprintln!("warning: {w}");
+    }
+    if args.json {
+        let effects: Vec<serde_json::Value> = d
+            .effects
+            .iter()
+            .map(|e| {
+                json!({
+                    "name": e.name,
+                    "parameters": e.parameters,
+                    "std_err": e.std_err,
+                    "score": e.score,
+                    "ambiguous_with": e.ambiguous_with,
+                    "explained": by_state(&e.explained),
+                })
+            })
+            .collect();
+        let rounds: Vec<serde_json::Value> = d
+            .rounds
+            .iter()
+            .map(|r| {
+                json!({
+                    "round": r.round,
+                    "chosen": r.chosen,
+                    "base_rms": by_state(&r.base_rms),
+                    "candidates": r.candidates.iter().map(|c| json!({
+                        "name": c.name,
+                        "score": c.score,
+                        "gain": c.gain,
+                        "n_params": c.n_params,
+                        "significant": c.significant,
+                        "explained": by_state(&c.explained),
+                        "parameters": c.parameters.iter().map(|p| (p.name.clone(), json!(p.value))).collect::<serde_json::Map<_, _>>(),
+                        "error": c.error,
+                    })).collect::<Vec<_>>(),
+                    "signature_correlation": r.signature_correlation,
+                })
+            })
+            .collect();
+        let rep = |r: &Option<diagnose::eval::ReplayRun>| {
+            r.as_ref().map(|r| {
+                json!({
+                    "rms_5s": {"vx": r.rms_5s[0], "vy": r.rms_5s[1], "yaw_rate": r.rms_5s[2], "e_psi": r.rms_5s[3], "e_y": r.rms_5s[4]},
+                    "time_to_1m_s": r.time_to_1m_s,
+                })
+            })
+        };
+        super::print_json(&json!({
+            "effects": effects,
+            "verdict": written.verdict,
+            "gap_input": by_state(&d.gap_input),
+            "gap_before": by_state(&d.gap_before),
+            "gap_after": by_state(&d.gap_after),
+            "replay_before": rep(&d.replay_before),
+            "replay_after": rep(&d.replay_after),
+            "nominal": d.nominal.iter().map(|p| (p.name.clone(), json!({"value": p.value, "std_err": p.std_err, "initial": p.initial}))).collect::<serde_json::Map<_, _>>(),
+            "rounds": rounds,
+            "where": {
+                "segments": loc.segments,
+                "regimes": loc.regimes,
+            },
+            "laps_train": d.laps_train,
+            "laps_holdout": d.laps_holdout,
+            "samples_train": d.samples.0,
+            "samples_holdout": d.samples.1,
+            "warnings": d.warnings,
+            "vehicle": vpath.display().to_string(),
+            "report": written.markdown.display().to_string(),
+        }))?;
+    } else {
+        eprintln!("{}", written.verdict);
+        eprintln!(
+            "wrote {} and {}",
+            vpath.display(),
+            written.markdown.display()
+        );
+    }
+    Ok(super::Outcome::Ok)
+}

@@ -1,0 +1,347 @@
+//! Equation-error residuals, effect signatures and open-loop replays of a vehicle on chosen
+//! rows of a lap table: the measurements every score of the diagnosis is made of.
+//!
+//! Signals that act over time (`steering_lag`, `tire_relaxation`) are filtered over whole
+//! contiguous segments (their history starts at the segment's first sample), then the chosen
+//! rows are evaluated: `r_i = xdot_i - f(x_i, u_i; theta)` for `vx, vy, yaw_rate`.
+
+use crate::residual::{LapData, SampledRoad};
+use crate::sysid::problem::{MAX_RK4_STEP_S, rk4_step};
+use crate::vehicle::{Model, signals};
+
+/// The fitted states: `vx, vy, yaw_rate`.
+pub const FIT_STATES: [&str; 3] = ["dvx", "dvy", "dyaw_rate"];
+
+/// Per-segment road, effective steer and relaxed slips.
+struct SegmentSignals {
+    road: SampledRoad,
+    steer: Vec<f64>,
+    slip: Option<Vec<[f64; 2]>>,
+}
+
+fn segment_signals(data: &LapData, model: &Model, r: std::ops::Range<usize>) -> SegmentSignals {
+    let t = &data.t_s[r.clone()];
+    let s: Vec<f64> = data.x[r.clone()].iter().map(|x| x[5]).collect();
+    let road = SampledRoad::new(&s, &data.kappa_1_m[r.clone()], &data.grade_rad[r.clone()]);
+    let steer = match model.steering_lag {
+        Some((tau, delay)) => signals::lagged_steer(t, &data.steer_rad[r.clone()], tau, delay),
+        None => data.steer_rad[r.clone()].to_vec(),
+    };
+    let slip = model.relaxation_length_m.map(|sigma| {
+        let ss: Vec<[f64; 2]> = r
+            .clone()
+            .zip(&steer)
+            .map(|(i, &d)| {
+                let ue = Model::effective_inputs(
+                    &model.params,
+                    &data.x[i],
+                    &[d, data.accel_cmd_m_s2[i]],
+                );
+                Model::slip_angles(&model.params, &data.x[i], &ue[0])
+            })
+            .collect();
+        let vx: Vec<f64> = data.x[r.clone()].iter().map(|x| x[0]).collect();
+        signals::relaxed_slip(t, &ss, &vx, sigma)
+    });
+    SegmentSignals { road, steer, slip }
+}
+
+/// Model derivatives `f(x_i, u_i)` of `vx, vy, yaw_rate` at the rows where `mask` is true, in
+/// row order.
+pub fn model_derivatives(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f64; 3]> {
+    assert_eq!(mask.len(), data.len(), "row mask length");
+    let mut out = Vec::new();
+    for r in data.segment_ranges() {
+        if !mask[r.clone()].iter().any(|&m| m) {
+            continue;
+        }
+        let sig = segment_signals(data, model, r.clone());
+        for (j, i) in r.enumerate() {
+            if !mask[i] {
+                continue;
+            }
+            let u = [sig.steer[j], data.accel_cmd_m_s2[i]];
+            let f = match &sig.slip {
+                Some(sl) => {
+                    model.derivatives_with_slip(&model.params, &sig.road, &data.x[i], &u, sl[j])
+                }
+                None => model.derivatives(&model.params, &sig.road, &data.x[i], &u),
+            };
+            out.push([f[0], f[1], f[2]]);
+        }
+    }
+    out
+}
+
+/// Equation-error residuals `xdot - f` of `vx, vy, yaw_rate` at the masked rows.
+pub fn residuals(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f64; 3]> {
+    let f = model_derivatives(data, model, mask);
+    let rows = (0..data.len()).filter(|&i| mask[i]);
+    f.iter()
+        .zip(rows)
+        .map(|(f, i)| std::array::from_fn(|j| data.xdot[i][j] - f[j]))
+        .collect()
+}
+
+/// Sum of squares per state.
+pub fn sse(r: &[[f64; 3]]) -> [f64; 3] {
+    std::array::from_fn(|j| r.iter().map(|v| v[j] * v[j]).sum())
+}
+
+/// RMS per state.
+pub fn rms(r: &[[f64; 3]]) -> [f64; 3] {
+    let n = r.len().max(1) as f64;
+    let s = sse(r);
+    std::array::from_fn(|j| (s[j] / n).sqrt())
+}
+
+/// Integrated autocorrelation time (samples) of each state's series, `1 + 2 sum rho_k` summed
+/// to the first non-positive `rho_k` (rows are treated as one series; gaps between laps are
+/// few against the lap length).
+pub fn autocorrelation_time(r: &[[f64; 3]]) -> [f64; 3] {
+    std::array::from_fn(|j| {
+        let v: Vec<f64> = r.iter().map(|x| x[j]).collect();
+        let n = v.len();
+        if n < 20 {
+            return 1.0;
+        }
+        let mean = v.iter().sum::<f64>() / n as f64;
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
+        if var <= 0.0 {
+            return 1.0;
+        }
+        let mut tau = 1.0;
+        for lag in 1..(n / 4).min(400) {
+            let c = (0..n - lag)
+                .map(|i| (v[i] - mean) * (v[i + lag] - mean))
+                .sum::<f64>()
+                / (n - lag) as f64;
+            let rho = c / var;
+            if rho <= 0.0 {
+                break;
+            }
+            tau += 2.0 * rho;
+        }
+        tau
+    })
+}
+
+/// An open-loop replay of recorded inputs from a measured start.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ReplayRun {
+    /// Time since the start (s).
+    pub t_s: Vec<f64>,
+    /// Simulated states until the replay stopped (left the road, stopped or diverged).
+    pub x: Vec<[f64; 6]>,
+    /// RMS error of `vx, vy, yaw_rate, e_psi, e_y` over the first 5 s.
+    pub rms_5s: [f64; 5],
+    /// Time until the simulated `e_y` is 1 m off the measured one (s; the replay's length when
+    /// it never is).
+    pub time_to_1m_s: f64,
+}
+
+/// The rows of the longest contiguous run of fast rows in `lap`.
+pub fn longest_run(data: &LapData, lap: i32, min_speed: f64) -> Vec<usize> {
+    let rows: Vec<usize> = (0..data.len())
+        .filter(|&i| data.lap[i] == lap && data.x[i][0] >= min_speed)
+        .collect();
+    let mut best: &[usize] = &[];
+    let mut start = 0;
+    for k in 1..=rows.len() {
+        if k == rows.len()
+            || rows[k] != rows[k - 1] + 1
+            || data.segment[rows[k]] != data.segment[rows[k - 1]]
+        {
+            if k - start > best.len() {
+                best = &rows[start..k];
+            }
+            start = k;
+        }
+    }
+    best.to_vec()
+}
+
+/// Replays `rows` (one contiguous run) with the model (steady-state slips: relaxation is not
+/// simulated).
+pub fn replay(data: &LapData, model: &Model, rows: &[usize]) -> Option<ReplayRun> {
+    if rows.len() < 3 {
+        return None;
+    }
+    let seg = data
+        .segment_ranges()
+        .into_iter()
+        .find(|r| r.contains(&rows[0]))?;
+    let sig = segment_signals(data, model, seg.clone());
+    let mut x = data.x[rows[0]];
+    let mut xs = vec![x];
+    for w in rows.windows(2) {
+        let h = data.t_s[w[1]] - data.t_s[w[0]];
+        let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
+        let u = [sig.steer[w[0] - seg.start], data.accel_cmd_m_s2[w[0]]];
+        for _ in 0..m {
+            x = rk4_step(model, &model.params, &sig.road, &x, &u, h / m as f64);
+        }
+        if !x.iter().all(|v| v.is_finite()) || x[0] < 1.0 || x[4].abs() > 50.0 {
+            break;
+        }
+        xs.push(x);
+    }
+    let t0 = data.t_s[rows[0]];
+    let t_s: Vec<f64> = rows[..xs.len()].iter().map(|&i| data.t_s[i] - t0).collect();
+    let k5 = t_s.iter().take_while(|&&t| t <= 5.0).count().max(1);
+    let rms_5s = std::array::from_fn(|j| {
+        (xs[..k5]
+            .iter()
+            .zip(rows)
+            .map(|(s, &i)| (s[j] - data.x[i][j]).powi(2))
+            .sum::<f64>()
+            / k5 as f64)
+            .sqrt()
+    });
+    let time_to_1m_s = xs
+        .iter()
+        .zip(rows)
+        .zip(&t_s)
+        .find(|((s, i), _)| (s[4] - data.x[**i][4]).abs() > 1.0)
+        .map_or(*t_s.last().unwrap_or(&0.0), |(_, t)| *t);
+    Some(ReplayRun {
+        t_s,
+        x: xs,
+        rms_5s,
+        time_to_1m_s,
+    })
+}
+
+/// Simulation-error residuals: the masked rows are cut into windows of at most `horizon`
+/// consecutive rows; each window starts at the measured state (and, with `tire_relaxation`,
+/// at the relaxed slip of the recorded signals) and is integrated with RK4 and the recorded
+/// (lagged) inputs held between samples; the residual of each later row is
+/// `x_simulated - x_measured` for `vx, vy, yaw_rate`. It uses no differentiated data, so it is
+/// free of the Savitzky–Golay smoothing that equation errors see at every step of a 20 Hz
+/// command (a smoothing a steering lag would otherwise "explain").
+pub fn sim_residuals(
+    data: &LapData,
+    model: &Model,
+    mask: &[bool],
+    horizon: usize,
+) -> Vec<[f64; 3]> {
+    assert_eq!(mask.len(), data.len(), "row mask length");
+    let horizon = horizon.max(2);
+    let mut out = Vec::new();
+    for r in data.segment_ranges() {
+        if !mask[r.clone()].iter().any(|&m| m) {
+            continue;
+        }
+        let sig = segment_signals(data, model, r.clone());
+        let mut k = r.start;
+        while k < r.end {
+            if !mask[k] {
+                k += 1;
+                continue;
+            }
+            // A window of consecutive masked rows.
+            let start = k;
+            let mut end = k + 1;
+            while end < r.end && mask[end] && end - start < horizon {
+                end += 1;
+            }
+            let mut x = data.x[start];
+            let mut slip = sig.slip.as_ref().map(|s| s[start - r.start]);
+            // With a lag, the mean road-wheel angle over each interval: the command `d_k`
+            // held from `t_k`, the lag state moving from `y_k` towards it,
+            // `mean = d_k + (y_k - d_k) (tau / h) (1 - exp(-h / tau))` (-> `d_k` as tau -> 0,
+            // where the sample value `y_{k+1}` would add a whole sample of delay).
+            let lag = model.steering_lag;
+            let mut ok = true;
+            for i in start..end - 1 {
+                let h = data.t_s[i + 1] - data.t_s[i];
+                let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
+                let steer = match lag {
+                    Some((tau, delay)) if tau > 0.0 => {
+                        let d = delayed_at(data, r.clone(), i, delay);
+                        d + (sig.steer[i - r.start] - d) * (tau / h) * (1.0 - (-h / tau).exp())
+                    }
+                    Some((_, delay)) => delayed_at(data, r.clone(), i, delay),
+                    None => sig.steer[i - r.start],
+                };
+                let u = [steer, data.accel_cmd_m_s2[i]];
+                for _ in 0..m {
+                    (x, slip) = step(model, &sig.road, &x, slip, &u, h / m as f64);
+                }
+                if !x.iter().all(|v| v.is_finite()) || x[0] < 0.5 {
+                    ok = false;
+                }
+                let xm = data.x[i + 1];
+                out.push(if ok {
+                    [x[0] - xm[0], x[1] - xm[1], x[2] - xm[2]]
+                } else {
+                    // A diverged window counts as a large error, not as a missing one.
+                    [10.0, 10.0, 10.0]
+                });
+            }
+            k = end;
+        }
+    }
+    out
+}
+
+/// The recorded steer at `t_i - delay` (linear interpolation within the segment).
+fn delayed_at(data: &LapData, r: std::ops::Range<usize>, i: usize, delay: f64) -> f64 {
+    if delay <= 0.0 {
+        return data.steer_rad[i];
+    }
+    let td = data.t_s[i] - delay;
+    let mut j = i;
+    while j > r.start && data.t_s[j] > td {
+        j -= 1;
+    }
+    if data.t_s[j] >= td || j + 1 >= r.end {
+        return data.steer_rad[j];
+    }
+    let w = (td - data.t_s[j]) / (data.t_s[j + 1] - data.t_s[j]);
+    data.steer_rad[j] * (1.0 - w) + data.steer_rad[j + 1] * w
+}
+
+/// One RK4 step of the state and, with `tire_relaxation`, the two slip angles
+/// `d alpha / dt = (vx / sigma) (alpha_ss - alpha)`.
+fn step(
+    model: &Model,
+    road: &SampledRoad,
+    x: &[f64; 6],
+    slip: Option<[f64; 2]>,
+    u: &[f64; 2],
+    h: f64,
+) -> ([f64; 6], Option<[f64; 2]>) {
+    let (Some(a0), Some(sigma)) = (slip, model.relaxation_length_m) else {
+        return (rk4_step(model, &model.params, road, x, u, h), None);
+    };
+    let f = |z: &[f64; 8]| -> [f64; 8] {
+        let xs: [f64; 6] = std::array::from_fn(|i| z[i]);
+        let al = [z[6], z[7]];
+        let d = model.derivatives_with_slip(&model.params, road, &xs, u, al);
+        let ue = Model::effective_inputs(&model.params, &xs, u);
+        let ss = Model::slip_angles(&model.params, &xs, &ue[0]);
+        let rate = xs[0].max(0.5) / sigma;
+        [
+            d[0],
+            d[1],
+            d[2],
+            d[3],
+            d[4],
+            d[5],
+            rate * (ss[0] - al[0]),
+            rate * (ss[1] - al[1]),
+        ]
+    };
+    let z: [f64; 8] = std::array::from_fn(|i| if i < 6 { x[i] } else { a0[i - 6] });
+    let add = |a: &[f64; 8], b: &[f64; 8], s: f64| -> [f64; 8] {
+        std::array::from_fn(|i| a[i] + b[i] * s)
+    };
+    let k1 = f(&z);
+    let k2 = f(&add(&z, &k1, h / 2.0));
+    let k3 = f(&add(&z, &k2, h / 2.0));
+    let k4 = f(&add(&z, &k3, h));
+    let zn: [f64; 8] =
+        std::array::from_fn(|i| z[i] + (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) * h / 6.0);
+    (std::array::from_fn(|i| zn[i]), Some([zn[6], zn[7]]))
+}

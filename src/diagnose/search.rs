@@ -1,0 +1,844 @@
+//! The diagnosis itself: nominal identification, candidate fits, held-out scores, greedy
+//! selection, the gap before and after.
+
+use std::collections::BTreeMap;
+
+use argmin::core::{CostFunction, Executor};
+use argmin::solver::brent::BrentOpt;
+use serde::{Deserialize, Serialize};
+
+use super::DiagnoseError;
+use super::effects::{Effect, Kind};
+use super::eval::{self, ReplayRun};
+use crate::residual::LapData;
+use crate::sysid::{self, Holdout, ParamId, ShootingConfig, SysidConfig};
+use crate::vehicle::{
+    G_M_S2, Model, Profile, RoadProfile, SteeringLag, TireRelaxation, VehicleParams,
+};
+
+/// Settings of the diagnosis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DiagnoseConfig {
+    /// Most effects added (greedy rounds); default 3.
+    pub max_effects: usize,
+    /// Samples slower than this are not used (m/s); default 5.
+    pub min_speed_m_s: f64,
+    /// Nominal parameters identified first and refitted with every candidate; default yaw
+    /// inertia and the Pacejka `B, C, mu` of both axles (`E` stays: it trades off against `C`
+    /// and is not seen below the peak; drag and rolling resistance are candidates of their
+    /// own, `aero_drag` and `rolling_resistance`, so they are not nominal here).
+    pub nominal_free: Vec<ParamId>,
+    /// Candidates; default every effect of EFFECTS.md.
+    pub candidates: Vec<Effect>,
+    /// Knot spacing of the grade and bank profiles (m); default 50.
+    pub knot_spacing_m: f64,
+    /// Track length the profiles are periodic in (m).
+    pub track_length_m: f64,
+    /// Candidates whose held-out gain is at least this fraction of the best's are ambiguous
+    /// with it; default 0.9.
+    pub ambiguity_fraction: f64,
+    /// Effect signatures correlated at least this much (absolute) with the best's are
+    /// collinear with it: the data cannot tell them apart; default 0.95.
+    pub collinearity_threshold: f64,
+    /// Iterations of each candidate's joint fit; default 40.
+    pub max_iters: u64,
+}
+
+impl DiagnoseConfig {
+    /// Defaults for a track of `track_length_m`.
+    pub fn new(track_length_m: f64) -> Self {
+        use ParamId::*;
+        Self {
+            max_effects: 3,
+            min_speed_m_s: 5.0,
+            nominal_free: vec![Izz, FrontB, FrontMu, RearB, RearMu],
+            candidates: Effect::ALL.to_vec(),
+            knot_spacing_m: 50.0,
+            track_length_m,
+            ambiguity_fraction: 0.9,
+            collinearity_threshold: 0.95,
+            max_iters: 40,
+        }
+    }
+
+    /// Checks every setting.
+    pub fn validate(&self) -> Result<(), DiagnoseError> {
+        let bad = |name: &str, value: String, need: &str| {
+            Err(DiagnoseError::InvalidConfig {
+                name: name.into(),
+                value,
+                need: need.into(),
+            })
+        };
+        if !(self.min_speed_m_s.is_finite() && self.min_speed_m_s > 0.0) {
+            return bad("min-speed", self.min_speed_m_s.to_string(), "> 0 m/s");
+        }
+        if !(self.knot_spacing_m.is_finite() && self.knot_spacing_m >= 5.0) {
+            return bad(
+                "knot-spacing",
+                self.knot_spacing_m.to_string(),
+                ">= 5 m (the track's point spacing)",
+            );
+        }
+        if !(self.track_length_m.is_finite() && self.track_length_m > 2.0 * self.knot_spacing_m) {
+            return bad(
+                "track length",
+                self.track_length_m.to_string(),
+                "a closed track longer than two knot spacings",
+            );
+        }
+        if !(0.0..=1.0).contains(&self.ambiguity_fraction) {
+            return bad(
+                "ambiguity-fraction",
+                self.ambiguity_fraction.to_string(),
+                "in [0, 1]",
+            );
+        }
+        if self.max_iters == 0 {
+            return bad("max-iters", "0".into(), ">= 1");
+        }
+        Ok(())
+    }
+}
+
+/// One fitted parameter of an effect.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EffectParam {
+    /// Name (EFFECTS.md).
+    pub name: String,
+    /// Value (SI).
+    pub value: f64,
+    /// Standard error (Gauss–Newton, optimistic on correlated samples; NaN when fixed).
+    pub std_err: f64,
+    /// Unit.
+    pub unit: String,
+    /// Whether it was held at a measured value (e.g. the track width) rather than fitted.
+    pub fixed: bool,
+}
+
+/// One candidate in one round.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CandidateScore {
+    /// Effect name.
+    pub name: String,
+    /// Fitted parameters (for profiles: their RMS and extreme, plus the knots in the vehicle).
+    pub parameters: Vec<EffectParam>,
+    /// Parameters added (the BIC penalty counts these).
+    pub n_params: usize,
+    /// Held-out RMS per fitted state with the candidate.
+    pub held_rms: [f64; 3],
+    /// Fraction of the held-out residual sum of squares explained, per state.
+    pub explained: [f64; 3],
+    /// Effective held-out samples (samples over the autocorrelation time of what remains).
+    pub n_eff: f64,
+    /// Held-out log-likelihood gain `N_eff sum_j ln(SSE_base,j / SSE_cand,j)` (twice the
+    /// log-likelihood ratio of Gaussian residuals with per-state variance).
+    pub gain: f64,
+    /// `gain - n_params ln(N_eff)` (the BIC difference; positive: the effect is worth it).
+    pub score: f64,
+    /// Whether `score > 0`.
+    pub significant: bool,
+    /// Why the fit failed, if it did.
+    pub error: Option<String>,
+    /// The augmented, refitted vehicle.
+    #[serde(skip)]
+    pub vehicle: Option<VehicleParams>,
+}
+
+/// One greedy round.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Round {
+    /// Round number (1-based).
+    pub round: usize,
+    /// Held-out RMS per state before this round.
+    pub base_rms: [f64; 3],
+    /// Every candidate, best score first.
+    pub candidates: Vec<CandidateScore>,
+    /// The effect chosen (none when nothing is significant).
+    pub chosen: Option<String>,
+    /// Correlation of each other candidate's signature with the chosen one's.
+    pub signature_correlation: BTreeMap<String, f64>,
+}
+
+/// An effect the diagnosis found.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FoundEffect {
+    /// Identifier.
+    pub name: String,
+    /// Parameter values.
+    pub parameters: BTreeMap<String, f64>,
+    /// Standard errors.
+    pub std_err: BTreeMap<String, f64>,
+    /// BIC score when it was chosen.
+    pub score: f64,
+    /// Candidates that explain the residual as well, or whose signature is collinear.
+    pub ambiguous_with: Vec<String>,
+    /// Fraction of the held-out residual explained per state when it was added.
+    pub explained: [f64; 3],
+}
+
+/// Everything a diagnosis produces.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Diagnosis {
+    /// The effects found, in order.
+    pub effects: Vec<FoundEffect>,
+    /// The greedy rounds.
+    pub rounds: Vec<Round>,
+    /// Nominal identification: parameter estimates.
+    pub nominal: Vec<sysid::ParamEstimate>,
+    /// Held-out RMS per state of the vehicle as given.
+    pub gap_input: [f64; 3],
+    /// Held-out RMS per state after nominal identification (before any effect).
+    pub gap_before: [f64; 3],
+    /// Held-out RMS per state with the effects found.
+    pub gap_after: [f64; 3],
+    /// Held-out 1 s simulation-error RMS per state (`vx, vy, yaw_rate`, units of the state)
+    /// before the effects: what the scores compare.
+    pub sim_gap_before: [f64; 3],
+    /// The same with the effects.
+    pub sim_gap_after: [f64; 3],
+    /// Open-loop replay of the held-out lap, nominal identified vehicle.
+    pub replay_before: Option<ReplayRun>,
+    /// The same with the effects.
+    pub replay_after: Option<ReplayRun>,
+    /// Measured states of the replayed rows.
+    pub replay_measured: Vec<[f64; 6]>,
+    /// Laps fitted on.
+    pub laps_train: Vec<i32>,
+    /// Laps held out.
+    pub laps_holdout: Vec<i32>,
+    /// Samples fitted on / held out.
+    pub samples: (usize, usize),
+    /// Warnings.
+    pub warnings: Vec<String>,
+    /// The nominal identified vehicle.
+    pub nominal_vehicle: VehicleParams,
+    /// The augmented vehicle.
+    pub vehicle: VehicleParams,
+}
+
+struct Ctx<'a> {
+    data: &'a LapData,
+    config: &'a DiagnoseConfig,
+    train: Vec<bool>,
+    hold: Vec<bool>,
+    holdout: Vec<i32>,
+    p_start_w: f64,
+    /// Simulation-error window (samples, 1 s).
+    horizon: usize,
+}
+
+impl Ctx<'_> {
+    /// Held-out simulation-error residuals of `v`.
+    fn held(&self, v: &VehicleParams) -> Vec<[f64; 3]> {
+        eval::sim_residuals(self.data, &Model::new(v), &self.hold, self.horizon)
+    }
+
+    fn sysid_config(&self, shooting: bool) -> SysidConfig {
+        SysidConfig {
+            min_speed_m_s: self.config.min_speed_m_s,
+            holdout: Holdout::Laps(self.holdout.clone()),
+            max_iters: self.config.max_iters,
+            reweight_passes: 1,
+            shooting: shooting.then_some(ShootingConfig {
+                horizon_s: 1.0,
+                max_iters: 20,
+            }),
+            ..Default::default()
+        }
+    }
+
+    fn identify(
+        &self,
+        v: &VehicleParams,
+        free: &[ParamId],
+        shooting: bool,
+        stage: &str,
+    ) -> Result<sysid::SysidResult, DiagnoseError> {
+        sysid::identify(self.data, v, free, &self.sysid_config(shooting)).map_err(|source| {
+            DiagnoseError::Sysid {
+                stage: stage.into(),
+                source,
+            }
+        })
+    }
+}
+
+/// Laps with fast samples; the held-out lap is the last complete one.
+fn split(data: &LapData, min_speed: f64) -> Result<(Vec<i32>, Vec<i32>), DiagnoseError> {
+    let laps: Vec<i32> = data
+        .laps()
+        .into_iter()
+        .filter(|l| (0..data.len()).any(|i| data.lap[i] == *l && data.x[i][0] >= min_speed))
+        .collect();
+    if laps.len() < 2 {
+        return Err(DiagnoseError::TooFewLaps {
+            path: data.path.display().to_string(),
+            laps: laps.len(),
+            min_speed_m_s: min_speed,
+        });
+    }
+    let complete: Vec<i32> = laps
+        .iter()
+        .copied()
+        .filter(|l| (0..data.len()).any(|i| data.lap[i] == *l && data.lap_complete[i]))
+        .collect();
+    let hold = if complete.len() >= 2 {
+        *complete.last().expect("two complete laps")
+    } else {
+        *laps.last().expect("two laps")
+    };
+    Ok((
+        laps.iter().copied().filter(|&l| l != hold).collect(),
+        vec![hold],
+    ))
+}
+
+/// A starting power cap from the data: the 90th percentile of the commanded power
+/// `m a_x vx` on throttle above 20 m/s (so that the cap binds on the fastest samples).
+fn power_start(data: &LapData, mask: &[bool], mass_kg: f64) -> f64 {
+    let mut p: Vec<f64> = (0..data.len())
+        .filter(|&i| mask[i] && data.accel_cmd_m_s2[i] > 0.0 && data.x[i][0] > 20.0)
+        .map(|i| mass_kg * data.accel_cmd_m_s2[i] * data.x[i][0])
+        .collect();
+    if p.len() < 10 {
+        return 200_000.0;
+    }
+    p.sort_by(f64::total_cmp);
+    p[(p.len() * 9) / 10].max(1000.0)
+}
+
+/// Held-out comparison of `cand` against the base residuals.
+fn score_of(base_sse: &[f64; 3], cand: &[[f64; 3]], n_params: usize) -> (f64, f64, f64, [f64; 3]) {
+    let s = eval::sse(cand);
+    let tau = eval::autocorrelation_time(cand)
+        .into_iter()
+        .fold(1.0, f64::max);
+    let n_eff = cand.len() as f64 / tau;
+    let ratio: f64 = (0..3)
+        .map(|j| (base_sse[j].max(1e-300) / s[j].max(1e-300)).ln())
+        .sum();
+    let gain = n_eff * ratio;
+    let explained = std::array::from_fn(|j| 1.0 - s[j] / base_sse[j].max(1e-300));
+    (
+        gain,
+        gain - n_params as f64 * n_eff.max(2.0).ln(),
+        n_eff,
+        explained,
+    )
+}
+
+/// Weighted training simulation-error cost of a vehicle (weights 1/RMS of the base per state).
+fn weighted_cost(ctx: &Ctx, v: &VehicleParams, w: &[f64; 3]) -> f64 {
+    let r = eval::sim_residuals(ctx.data, &Model::new(v), &ctx.train, ctx.horizon);
+    let s = eval::sse(&r);
+    (0..3).map(|j| s[j] * w[j] * w[j]).sum()
+}
+
+struct Scalar<'a, 'b> {
+    ctx: &'a Ctx<'b>,
+    base: &'a VehicleParams,
+    effect: Effect,
+    w: [f64; 3],
+}
+
+fn with_signal(base: &VehicleParams, effect: Effect, value: f64) -> VehicleParams {
+    let mut v = base.clone();
+    match effect {
+        Effect::SteeringLag => {
+            v.effects.steering_lag = Some(SteeringLag {
+                tau_steer: value,
+                delay: 0.0,
+            })
+        }
+        _ => v.effects.tire_relaxation = Some(TireRelaxation { sigma: value }),
+    }
+    v
+}
+
+impl CostFunction for Scalar<'_, '_> {
+    type Param = f64;
+    type Output = f64;
+    fn cost(&self, log_value: &f64) -> Result<f64, argmin::core::Error> {
+        let v = with_signal(self.base, self.effect, log_value.exp());
+        Ok(weighted_cost(self.ctx, &v, &self.w))
+    }
+}
+
+/// Fits a signal time constant by Brent's method in `ln theta`; returns it with a
+/// Gauss–Newton-type standard error from the curvature of the cost.
+fn fit_signal(
+    ctx: &Ctx,
+    base: &VehicleParams,
+    effect: Effect,
+    lo: f64,
+    hi: f64,
+) -> Result<(f64, f64), DiagnoseError> {
+    let r0 = eval::rms(&eval::sim_residuals(
+        ctx.data,
+        &Model::new(base),
+        &ctx.train,
+        ctx.horizon,
+    ));
+    let w = std::array::from_fn(|j| 1.0 / r0[j].max(1e-9));
+    let problem = Scalar {
+        ctx,
+        base,
+        effect,
+        w,
+    };
+    // Start of the bracket search at the geometric middle.
+    let res = Executor::new(problem, BrentOpt::new(lo.ln(), hi.ln()))
+        .configure(|s| s.param((lo * hi).sqrt().ln()).max_iters(60))
+        .run()
+        .map_err(|e| DiagnoseError::Sysid {
+            stage: effect.name().into(),
+            source: sysid::SysidError::Solver(e.to_string()),
+        })?;
+    let st = res.state();
+    let best = st.best_param.unwrap_or((lo * hi).sqrt().ln());
+    let theta = best.exp();
+    // Curvature in theta by central differences (h = 2 % of theta); the weighted cost has
+    // unit residual variance per state at the start, so var(theta) ~ 2 s^2 / C''.
+    let problem = Scalar {
+        ctx,
+        base,
+        effect,
+        w,
+    };
+    let h = 0.02 * theta;
+    let c = |t: f64| problem.cost(&t.max(1e-9).ln()).unwrap_or(f64::NAN);
+    let (cm, c0, cp) = (c(theta - h), c(theta), c(theta + h));
+    let curv = (cp - 2.0 * c0 + cm) / (h * h);
+    let n = ctx.train.iter().filter(|&&b| b).count() as f64;
+    let s2 = c0 / (3.0 * n - 1.0).max(1.0);
+    let se = if curv > 0.0 {
+        (2.0 * s2 / curv).sqrt()
+    } else {
+        f64::INFINITY
+    };
+    Ok((theta, se))
+}
+
+/// Least-squares profile (grade: `which = 0`, bank: `1`) from the training residuals of `base`.
+fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64) {
+    let length = ctx.config.track_length_m;
+    let n = ((length / ctx.config.knot_spacing_m).round() as usize).max(3);
+    let dk = length / n as f64;
+    let r = eval::residuals(ctx.data, &Model::new(base), &ctx.train);
+    let rows: Vec<usize> = (0..ctx.data.len()).filter(|&i| ctx.train[i]).collect();
+    // Normal equations of the hat basis (tridiagonal + wrap) with a second-difference penalty
+    // that only fills knots the laps do not cover (weight 1e-3 of a typical sample's).
+    let mut a = faer::Mat::<f64>::zeros(n, n);
+    let mut b = faer::Mat::<f64>::zeros(n, 1);
+    for (k, &i) in rows.iter().enumerate() {
+        let s = ctx.data.s_m[i].rem_euclid(length);
+        let u = s / dk;
+        let i0 = (u.floor() as usize) % n;
+        let i1 = (i0 + 1) % n;
+        let w1 = u - u.floor();
+        let w0 = 1.0 - w1;
+        // -g sin(theta) = r_vx  /  g sin(phi) = r_vy.
+        let y = if which == 0 {
+            -r[k][0] / G_M_S2
+        } else {
+            r[k][1] / G_M_S2
+        };
+        a[(i0, i0)] += w0 * w0;
+        a[(i1, i1)] += w1 * w1;
+        a[(i0, i1)] += w0 * w1;
+        a[(i1, i0)] += w0 * w1;
+        b[(i0, 0)] += w0 * y;
+        b[(i1, 0)] += w1 * y;
+    }
+    let lambda = 1e-3;
+    for i in 0..n {
+        let (im, ip) = ((i + n - 1) % n, (i + 1) % n);
+        // (x_{i-1} - 2 x_i + x_{i+1})^2 summed: D^T D.
+        for (p, cp) in [(im, 1.0), (i, -2.0), (ip, 1.0)] {
+            for (q, cq) in [(im, 1.0), (i, -2.0), (ip, 1.0)] {
+                a[(p, q)] += lambda * cp * cq;
+            }
+        }
+    }
+    let x = {
+        use faer::linalg::solvers::Solve;
+        a.as_ref().llt(faer::Side::Lower).map_or_else(
+            |_| faer::Mat::<f64>::zeros(n, 1),
+            |llt| llt.solve(b.as_ref()),
+        )
+    };
+    let values: Vec<f64> = (0..n)
+        .map(|i| x[(i, 0)].clamp(-0.99, 0.99).asin())
+        .collect();
+    // Standard error of a knot: residual variance over the knot's information.
+    let fit = Profile {
+        length_m: length,
+        s_m: (0..n).map(|i| i as f64 * dk).collect(),
+        value_rad: values,
+    };
+    let res_var = {
+        let mut s = 0.0;
+        for (k, &i) in rows.iter().enumerate() {
+            let y = if which == 0 {
+                -r[k][0] / G_M_S2
+            } else {
+                r[k][1] / G_M_S2
+            };
+            s += (y - fit.eval(ctx.data.s_m[i]).sin()).powi(2);
+        }
+        s / (rows.len().max(n + 1) - n) as f64
+    };
+    let info_mean = (0..n).map(|i| a[(i, i)]).sum::<f64>() / n as f64;
+    (fit, (res_var / info_mean.max(1e-12)).sqrt())
+}
+
+/// Fits one candidate on the training laps and scores it on the held-out lap.
+fn fit_candidate(
+    ctx: &Ctx,
+    base: &VehicleParams,
+    base_sse: &[f64; 3],
+    effect: Effect,
+    joint: bool,
+) -> Result<CandidateScore, DiagnoseError> {
+    let nominal = &ctx.config.nominal_free;
+    let (vehicle, parameters, n_params) = match effect.kind() {
+        Kind::Params(ids) => {
+            let start = effect.augment(base, ctx.p_start_w);
+            // Screening: the effect's own parameters on the identified base; the joint fit
+            // frees the nominal parameters with them.
+            let mut free = if joint { nominal.clone() } else { Vec::new() };
+            free.extend(&ids);
+            let r = ctx.identify(&start, &free, true, effect.name())?;
+            let mut params: Vec<EffectParam> = r
+                .parameters
+                .iter()
+                .filter(|p| ids.iter().any(|id| id.name() == p.name))
+                .map(|p| EffectParam {
+                    name: p.name.clone(),
+                    value: p.value,
+                    std_err: p.std_err,
+                    unit: p.unit.clone(),
+                    fixed: false,
+                })
+                .collect();
+            if let (Effect::TireLoadSensitivity, Some(t)) =
+                (effect, r.vehicle.effects.tire_load_sensitivity)
+            {
+                params.push(EffectParam {
+                    name: "track_width".into(),
+                    value: t.track_width,
+                    std_err: f64::NAN,
+                    unit: "m".into(),
+                    fixed: true,
+                });
+            }
+            if let Some(c) = params.iter_mut().find(|p| p.name == "cxw") {
+                c.unit = "kg/m".into();
+            }
+            (r.vehicle, params, ids.len())
+        }
+        Kind::Signal { lo, hi } => {
+            let (theta, se) = fit_signal(ctx, base, effect, lo, hi)?;
+            // No nominal refit with a signal effect: sysid's equation error and shooting
+            // evaluate the lag at the sample (a whole sample of extra delay as tau -> 0) and
+            // skip shooting with relaxation (equation error alone is biased by the smoothed
+            // derivatives), so a refit there would be worse than the nominal fit it starts from.
+            let _ = joint;
+            let v = with_signal(base, effect, theta);
+            let mut params = vec![EffectParam {
+                name: if effect == Effect::SteeringLag {
+                    "tau_steer".into()
+                } else {
+                    "sigma".into()
+                },
+                value: theta,
+                std_err: se,
+                unit: if effect == Effect::SteeringLag {
+                    "s".into()
+                } else {
+                    "m".into()
+                },
+                fixed: false,
+            }];
+            if effect == Effect::SteeringLag {
+                // A 20 Hz log cannot separate a pure delay from a lag of the same mean delay:
+                // the delay is held at 0 and `tau_steer` carries the whole mean delay.
+                params.push(EffectParam {
+                    name: "delay".into(),
+                    value: 0.0,
+                    std_err: f64::NAN,
+                    unit: "s".into(),
+                    fixed: true,
+                });
+            }
+            (v, params, 1)
+        }
+        Kind::Profile(which) => {
+            let (profile, se) = fit_profile(ctx, base, which);
+            let mut v = base.clone();
+            let rp = Some(RoadProfile {
+                profile: profile.clone(),
+            });
+            if which == 0 {
+                v.effects.road_grade = rp;
+            } else {
+                v.effects.road_bank = rp;
+            }
+            let v = if joint {
+                ctx.identify(&v, nominal, true, effect.name())?.vehicle
+            } else {
+                v
+            };
+            let vals = &profile.value_rad;
+            let rms = (vals.iter().map(|x| x * x).sum::<f64>() / vals.len() as f64).sqrt();
+            let max = vals.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            let nm = if which == 0 { "theta" } else { "phi" };
+            let params = vec![
+                EffectParam {
+                    name: format!("{nm}_rms"),
+                    value: rms,
+                    std_err: se,
+                    unit: "rad".into(),
+                    fixed: false,
+                },
+                EffectParam {
+                    name: format!("{nm}_max_abs"),
+                    value: max,
+                    std_err: se,
+                    unit: "rad".into(),
+                    fixed: false,
+                },
+            ];
+            (v, params, vals.len())
+        }
+    };
+    let cand = ctx.held(&vehicle);
+    let (gain, score, n_eff, explained) = score_of(base_sse, &cand, n_params);
+    Ok(CandidateScore {
+        name: effect.name().into(),
+        parameters,
+        n_params,
+        held_rms: eval::rms(&cand),
+        explained,
+        n_eff,
+        gain,
+        score,
+        significant: score > 0.0 && gain.is_finite(),
+        error: None,
+        vehicle: Some(vehicle),
+    })
+}
+
+/// Correlation of two effects' signatures (change of `f` against the base, each state scaled
+/// by the base residual RMS, stacked) on the training rows.
+fn signature_correlation(
+    ctx: &Ctx,
+    base: &VehicleParams,
+    a: &VehicleParams,
+    b: &VehicleParams,
+) -> f64 {
+    let f0 = eval::model_derivatives(ctx.data, &Model::new(base), &ctx.train);
+    let fa = eval::model_derivatives(ctx.data, &Model::new(a), &ctx.train);
+    let fb = eval::model_derivatives(ctx.data, &Model::new(b), &ctx.train);
+    let r0 = eval::rms(&eval::residuals(ctx.data, &Model::new(base), &ctx.train));
+    let mut xa = Vec::with_capacity(3 * f0.len());
+    let mut xb = Vec::with_capacity(3 * f0.len());
+    for j in 0..3 {
+        let w = 1.0 / r0[j].max(1e-9);
+        for i in 0..f0.len() {
+            xa.push((fa[i][j] - f0[i][j]) * w);
+            xb.push((fb[i][j] - f0[i][j]) * w);
+        }
+    }
+    // Uncentred: a signature is a change of the model, its mean matters.
+    let dot: f64 = xa.iter().zip(&xb).map(|(p, q)| p * q).sum();
+    let na = xa.iter().map(|p| p * p).sum::<f64>().sqrt();
+    let nb = xb.iter().map(|p| p * p).sum::<f64>().sqrt();
+    if na > 0.0 && nb > 0.0 {
+        dot / (na * nb)
+    } else {
+        0.0
+    }
+}
+
+/// Runs the diagnosis of `vehicle` on `data` (see the module docs). `progress` is called
+/// with a short message before each fit.
+pub fn diagnose(
+    data: &LapData,
+    vehicle: &VehicleParams,
+    config: &DiagnoseConfig,
+    progress: &dyn Fn(&str),
+) -> Result<Diagnosis, DiagnoseError> {
+    config.validate()?;
+    let (laps_train, laps_holdout) = split(data, config.min_speed_m_s)?;
+    let fast = |i: usize| data.x[i][0] >= config.min_speed_m_s;
+    let train: Vec<bool> = (0..data.len())
+        .map(|i| fast(i) && laps_train.contains(&data.lap[i]))
+        .collect();
+    let hold: Vec<bool> = (0..data.len())
+        .map(|i| fast(i) && laps_holdout.contains(&data.lap[i]))
+        .collect();
+    let step = data.sample_step_s().unwrap_or(0.05);
+    let ctx = Ctx {
+        horizon: ((1.0 / step).round() as usize).max(2),
+        data,
+        config,
+        p_start_w: power_start(data, &train, vehicle.chassis.mass_kg),
+        train,
+        hold,
+        holdout: laps_holdout.clone(),
+    };
+    let mut warnings = Vec::new();
+    let gap_input = eval::rms(&eval::residuals(data, &Model::new(vehicle), &ctx.hold));
+
+    // 1. Nominal parameters, with the simulation-error refinement (a parameter error must
+    //    not look like an effect).
+    progress("nominal sysid");
+    let nom = ctx.identify(
+        vehicle,
+        &config.nominal_free,
+        true,
+        "the nominal parameters",
+    )?;
+    for w in &nom.warnings {
+        warnings.push(format!("nominal identification: {w}"));
+    }
+    let nominal_vehicle = nom.vehicle.clone();
+    let mut base = nominal_vehicle.clone();
+    let mut base_res = ctx.held(&base);
+    let gap_before = eval::rms(&eval::residuals(data, &Model::new(&base), &ctx.hold));
+    let sim_before = eval::rms(&base_res);
+
+    // 2. Greedy search.
+    let mut effects = Vec::new();
+    let mut rounds = Vec::new();
+    let mut chosen_effects: Vec<Effect> = Vec::new();
+    for round in 1..=config.max_effects {
+        let base_sse = eval::sse(&base_res);
+        let mut cands: Vec<CandidateScore> = Vec::new();
+        for &e in &config.candidates {
+            if chosen_effects.contains(&e) || e.present(&base) {
+                continue;
+            }
+            progress(&format!("round {round}: {}", e.name()));
+            match fit_candidate(&ctx, &base, &base_sse, e, false) {
+                Ok(c) => cands.push(c),
+                Err(err) => cands.push(CandidateScore {
+                    name: e.name().into(),
+                    parameters: Vec::new(),
+                    n_params: 0,
+                    held_rms: [f64::NAN; 3],
+                    explained: [f64::NAN; 3],
+                    n_eff: 0.0,
+                    gain: f64::NAN,
+                    score: f64::NEG_INFINITY,
+                    significant: false,
+                    error: Some(err.to_string()),
+                    vehicle: None,
+                }),
+            }
+        }
+        cands.sort_by(|a, b| b.score.total_cmp(&a.score));
+        // The best screened candidate, refitted jointly with the nominal parameters: it is
+        // chosen if it is still significant.
+        let mut best = None;
+        if let Some(first) = cands.first().filter(|c| c.significant) {
+            let e = Effect::parse(&first.name)?;
+            progress(&format!("round {round}: joint fit of {}", e.name()));
+            let j = fit_candidate(&ctx, &base, &base_sse, e, true)?;
+            if j.significant {
+                cands[0] = j.clone();
+                best = Some(j);
+            } else {
+                warnings.push(format!(
+                    "round {round}: {} was significant with the nominal parameters held \
+                     (score {:.1}) but not once they were refitted with it (score {:.1})",
+                    e.name(),
+                    first.score,
+                    j.score
+                ));
+            }
+        }
+        let mut corr = BTreeMap::new();
+        let mut round_rec = Round {
+            round,
+            base_rms: eval::rms(&base_res),
+            candidates: Vec::new(),
+            chosen: None,
+            signature_correlation: BTreeMap::new(),
+        };
+        let Some(best) = best else {
+            round_rec.candidates = cands;
+            rounds.push(round_rec);
+            break;
+        };
+        let bv = best
+            .vehicle
+            .clone()
+            .expect("a significant candidate has a vehicle");
+        let mut ambiguous = Vec::new();
+        for c in cands.iter().skip(1) {
+            let Some(cv) = &c.vehicle else { continue };
+            let rho = signature_correlation(&ctx, &base, &bv, cv);
+            corr.insert(c.name.clone(), rho);
+            if c.significant
+                && (c.gain >= config.ambiguity_fraction * best.gain
+                    || rho.abs() >= config.collinearity_threshold)
+            {
+                ambiguous.push(c.name.clone());
+            }
+        }
+        let effect = Effect::parse(&best.name)?;
+        effects.push(FoundEffect {
+            name: best.name.clone(),
+            parameters: best
+                .parameters
+                .iter()
+                .map(|p| (p.name.clone(), p.value))
+                .collect(),
+            std_err: best
+                .parameters
+                .iter()
+                .map(|p| (p.name.clone(), p.std_err))
+                .collect(),
+            score: best.score,
+            ambiguous_with: ambiguous,
+            explained: best.explained,
+        });
+        chosen_effects.push(effect);
+        base = bv;
+        base_res = ctx.held(&base);
+        round_rec.chosen = Some(best.name.clone());
+        round_rec.signature_correlation = corr;
+        round_rec.candidates = cands;
+        rounds.push(round_rec);
+    }
+    let gap_after = eval::rms(&eval::residuals(data, &Model::new(&base), &ctx.hold));
+    let sim_after = eval::rms(&base_res);
+    let rows = eval::longest_run(data, laps_holdout[0], config.min_speed_m_s);
+    let replay_before = eval::replay(data, &Model::new(&nominal_vehicle), &rows);
+    let replay_after = eval::replay(data, &Model::new(&base), &rows);
+    Ok(Diagnosis {
+        effects,
+        rounds,
+        nominal: nom.parameters,
+        gap_input,
+        gap_before,
+        gap_after,
+        sim_gap_before: sim_before,
+        sim_gap_after: sim_after,
+        replay_before,
+        replay_after,
+        replay_measured: rows.iter().map(|&i| data.x[i]).collect(),
+        laps_train,
+        laps_holdout,
+        samples: (
+            ctx.train.iter().filter(|&&b| b).count(),
+            ctx.hold.iter().filter(|&&b| b).count(),
+        ),
+        warnings,
+        nominal_vehicle,
+        vehicle: base,
+    })
+}
