@@ -177,9 +177,14 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         super::print_json(&json!({
             "effects": effects,
             "verdict": written.verdict,
-            "gap_input": by_state(&d.gap_input),
-            "gap_before": by_state(&d.gap_before),
-            "gap_after": by_state(&d.gap_after),
+            // The gap of the issue: held-out residual RMS per state, here the 1 s
+            // simulation error (free of the derivative smoothing); the equation error too.
+            "gap_before": by_state(&d.sim_gap_before),
+            "gap_after": by_state(&d.sim_gap_after),
+            "gap_units": {"dvx": "m/s", "dvy": "m/s", "dyaw_rate": "rad/s"},
+            "gap_before_equation_error": by_state(&d.gap_before),
+            "gap_after_equation_error": by_state(&d.gap_after),
+            "gap_input_equation_error": by_state(&d.gap_input),
             "replay_before": rep(&d.replay_before),
             "replay_after": rep(&d.replay_after),
             "nominal": d.nominal.iter().map(|p| (p.name.clone(), json!({"value": p.value, "std_err": p.std_err, "initial": p.initial}))).collect::<serde_json::Map<_, _>>(),

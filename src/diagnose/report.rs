@@ -98,13 +98,14 @@ pub fn verdict(d: &Diagnosis) -> String {
     let stopped = d.rounds.last().is_some_and(|r| r.chosen.is_none());
     let _ = write!(
         s,
-        "Held-out residual RMS goes from dvx {} / dvy {} / dyaw_rate {} to {} / {} / {}; {}",
-        sig(d.gap_before[0]),
-        sig(d.gap_before[1]),
-        sig(d.gap_before[2]),
-        sig(d.gap_after[0]),
-        sig(d.gap_after[1]),
-        sig(d.gap_after[2]),
+        "Held-out 1 s simulation-error RMS goes from vx {} m/s / vy {} m/s / yaw_rate {} rad/s \
+         to {} / {} / {}; {}",
+        sig(d.sim_gap_before[0]),
+        sig(d.sim_gap_before[1]),
+        sig(d.sim_gap_before[2]),
+        sig(d.sim_gap_after[0]),
+        sig(d.sim_gap_after[1]),
+        sig(d.sim_gap_after[2]),
         if stopped {
             "no further candidate is significant, so what remains is at the level the \
              candidates cannot explain (noise and derivative error)."
@@ -292,9 +293,18 @@ pub fn write(
     );
     md.push_str("| model | dvx (m/s^2) | dvy (m/s^2) | dyaw_rate (rad/s^2) |\n|---|---|---|---|\n");
     for (name, g) in [
-        ("vehicle as given", &d.gap_input),
-        ("nominal identified (before)", &d.gap_before),
-        ("with the effects (after)", &d.gap_after),
+        ("equation error, vehicle as given", &d.gap_input),
+        ("equation error, nominal identified (before)", &d.gap_before),
+        ("equation error, with the effects (after)", &d.gap_after),
+    ] {
+        md.push_str(&md_row(&[name.into(), sig(g[0]), sig(g[1]), sig(g[2])]));
+    }
+    md.push_str(
+        "\n| 1 s simulation error | vx (m/s) | vy (m/s) | yaw_rate (rad/s) |\n|---|---|---|---|\n",
+    );
+    for (name, g) in [
+        ("nominal identified (before)", &d.sim_gap_before),
+        ("with the effects (after)", &d.sim_gap_after),
     ] {
         md.push_str(&md_row(&[name.into(), sig(g[0]), sig(g[1]), sig(g[2])]));
     }

@@ -309,7 +309,11 @@ fn power_start(data: &LapData, mask: &[bool], mass_kg: f64) -> f64 {
 }
 
 /// Held-out comparison of `cand` against the base residuals.
-fn score_of(base_sse: &[f64; 3], cand: &[[f64; 3]], n_params: usize) -> (f64, f64, f64, [f64; 3]) {
+pub(super) fn score_of(
+    base_sse: &[f64; 3],
+    cand: &[[f64; 3]],
+    n_params: usize,
+) -> (f64, f64, f64, [f64; 3]) {
     let s = eval::sse(cand);
     let tau = eval::autocorrelation_time(cand)
         .into_iter()
