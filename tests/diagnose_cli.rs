@@ -111,16 +111,24 @@ fn fixture() -> &'static Fixture {
     })
 }
 
-/// The nominal vehicle file: the built-in car without any `[effects.*]` table.
+/// The nominal vehicle file: the built-in car without any `[effects.*]` table, with the
+/// plant's brake split: without its `brake_balance` extra the plant brakes on the rear axle
+/// only, and the model's combined-slip and load-transfer terms read the split from the file.
 fn nominal() -> VehicleParams {
     let mut v = VehicleParams::builtin_default();
     v.effects = Default::default();
+    v.chassis.brake_balance_front = 0.0;
     v
 }
 
 /// Plant laps with `effects` (a `--effects` list added to the nominal plant: no power limit,
 /// no grade), ingested against the flat track.
 fn laps(tag: &str, effects: &str, seed: u64) -> PathBuf {
+    laps_at(tag, effects, seed, 0.8)
+}
+
+/// The same at a chosen fraction of the grip limit of the driver's speed profile.
+fn laps_at(tag: &str, effects: &str, seed: u64, aggressiveness: f64) -> PathBuf {
     let f = fixture();
     let mcap = f.dir.join(format!("{tag}.mcap"));
     let out = f.dir.join(format!("{tag}.parquet"));
@@ -129,8 +137,11 @@ fn laps(tag: &str, effects: &str, seed: u64) -> PathBuf {
         spec = format!("{spec},{effects}");
     }
     let seed = seed.to_string();
+    let aggr = aggressiveness.to_string();
     json_of(&run(&[
         "sim",
+        "--driver-aggressiveness",
+        &aggr,
         "--track",
         s(&f.track_full),
         "--effects",
@@ -227,6 +238,7 @@ fn check_effect(effect: &str) {
                 "3",
                 "--out",
                 s(&mcap),
+                "--json",
             ]));
             json_of(&run(&[
                 "ingest",
@@ -235,9 +247,14 @@ fn check_effect(effect: &str) {
                 s(&f.track_flat),
                 "--out",
                 s(&out),
+                "--json",
             ]));
             out
         }
+        // The baseline driver plans with the nominal friction circle: with the friction
+        // ellipse it leaves the half-scale track at 0.8 of the limit (s = 601 m), so it
+        // drives at 0.7.
+        "combined_slip" => laps_at(effect, effect, 0, 0.7),
         e => laps(e, e, 0),
     };
     let j = diagnose(&data, &f.vehicle, effect);

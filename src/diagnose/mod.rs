@@ -10,19 +10,25 @@
 //!
 //! ## Method
 //! 1. **Nominal identification** ([`crate::sysid::identify`], equation error then 1 s
-//!    simulation error): yaw inertia and the tyre `B, C, mu`, so that a parameter error is
+//!    simulation error): yaw inertia and the tyre `B, mu`, so that a parameter error is
 //!    not taken for a missing effect.
 //! 2. **Candidates** ([`effects`]): each effect of `../shared/spec/EFFECTS.md` as a physical
-//!    augmentation of the model, fitted on the training laps jointly with the nominal
-//!    parameters (sysid's Levenberg–Marquardt with num-dual Jacobians; signal time constants
-//!    by Brent's method, profiles by linear least squares, each followed by a refit of the
-//!    nominal parameters).
-//! 3. **Score** on the held-out lap (the last complete lap): with per-state Gaussian residuals
-//!    `2 ln LR = N_eff sum_j ln(SSE_base,j / SSE_cand,j)` for `vx', vy', yaw_rate'`, with
+//!    augmentation of the model, fitted on the training laps (sysid's Levenberg–Marquardt with
+//!    num-dual Jacobians and its simulation-error refinement; signal time constants by
+//!    Brent's method on the simulation error; profiles by linear least squares). The chosen
+//!    one is refitted jointly with the nominal parameters (model-parameter effects and
+//!    profiles; see [`effects`] for why signal effects keep the nominal fit).
+//! 3. **Score** on the held-out lap (the last complete lap), by the 1 s simulation error
+//!    ([`eval::sim_residuals`]: windows start at the measured state and integrate the recorded
+//!    inputs; no differentiated data). The equation error is not used for scoring: the
+//!    Savitzky–Golay derivatives smooth every step of a 20 Hz command, and a steering lag,
+//!    say, "explains" that smoothing on laps with nothing missing. With per-state Gaussian
+//!    residuals `2 ln LR = N_eff sum_j ln(SSE_base,j / SSE_cand,j)` for `vx, vy, yaw_rate`,
 //!    `N_eff = N / tau` (`tau` the integrated autocorrelation time of the candidate's held-out
-//!    residuals: neighbouring Savitzky–Golay derivatives are not independent), and the BIC
-//!    difference `score = 2 ln LR - k ln N_eff` (`k` parameters added). An effect is
-//!    significant when `score > 0`; the best significant one is added.
+//!    residuals: errors within a window are not independent), and the BIC difference
+//!    `score = 2 ln LR - k ln N_eff` (`k` parameters added). Screening fits each candidate's
+//!    own parameters with the nominal ones held; the best significant one is refitted jointly
+//!    with the nominal parameters and added if it is still significant.
 //! 4. **Ambiguity and collinearity**: other significant candidates whose gain reaches
 //!    `ambiguity_fraction` of the best's, or whose signature (the change of `f` they make,
 //!    scaled per state) has `|cos| >= collinearity_threshold` with the best's on the training
@@ -30,6 +36,9 @@
 //!    `ambiguous_with`: the name is given with that caveat, not as a certainty.
 //! 5. **Greedy**: repeat from the augmented vehicle up to `max_effects`; stop when nothing is
 //!    significant (`none` when that happens in the first round).
+//! 6. **Gap**: held-out RMS per state before and after, of the simulation error (the JSON's
+//!    `gap_before`/`gap_after`) and of the equation error (`*_equation_error`), and open-loop
+//!    replays of the held-out lap.
 
 mod effects;
 mod error;

@@ -24,9 +24,10 @@ pub struct DiagnoseConfig {
     /// Samples slower than this are not used (m/s); default 5.
     pub min_speed_m_s: f64,
     /// Nominal parameters identified first and refitted with every candidate; default yaw
-    /// inertia and the Pacejka `B, C, mu` of both axles (`E` stays: it trades off against `C`
-    /// and is not seen below the peak; drag and rolling resistance are candidates of their
-    /// own, `aero_drag` and `rolling_resistance`, so they are not nominal here).
+    /// inertia and the Pacejka `B, mu` of both axles (`C` and `E` stay: below the peak they
+    /// trade off against `B` and `mu`, and a hidden effect pushed `C` to its bound; drag and
+    /// rolling resistance are candidates of their own, `aero_drag` and
+    /// `rolling_resistance`, so they are not nominal here).
     pub nominal_free: Vec<ParamId>,
     /// Candidates; default every effect of EFFECTS.md.
     pub candidates: Vec<Effect>,
