@@ -3,7 +3,7 @@
 //! EFFECTS.md. Target (issue #9): under 60 s on the 2-core machine. The laps come from
 //! `pitwall sim` (aero downforce and drag hidden) and `pitwall ingest`; the diagnosis itself
 //! (nominal sysid, every candidate in every greedy round, localisation) is timed in-process.
-//! Prints the wall time of each repetition, the best and the median, and what was found.
+//! Prints the wall time of each repetition, the best and the worst, and what was found.
 
 use std::process::Command;
 use std::time::Instant;
@@ -54,7 +54,7 @@ fn main() {
         config.candidates.len(),
         config.max_effects
     );
-    let reps = 3;
+    let reps = 2;
     let mut times = Vec::new();
     for k in 0..reps {
         let t0 = Instant::now();
@@ -71,10 +71,10 @@ fn main() {
     }
     times.sort_by(f64::total_cmp);
     println!(
-        "diagnose: best {:.2} s, median {:.2} s (target < 60 s) -> {}",
+        "diagnose: best {:.2} s, worst {:.2} s (target < 60 s) -> {}",
         times[0],
-        times[reps / 2],
-        if times[reps / 2] < 60.0 {
+        times[reps - 1],
+        if times[reps - 1] < 60.0 {
             "PASS"
         } else {
             "FAIL"

@@ -252,9 +252,9 @@ fn check_effect(effect: &str) {
             out
         }
         // The baseline driver plans with the nominal friction circle: with the friction
-        // ellipse it leaves the half-scale track at 0.8 of the limit (s = 601 m), so it
-        // drives at 0.7.
-        "combined_slip" => laps_at(effect, effect, 0, 0.7),
+        // ellipse it leaves the half-scale track at 0.8, 0.7 and 0.6 of the limit (braking
+        // into the hairpin at s = 600 m), so it drives at 0.5.
+        "combined_slip" => laps_at(effect, effect, 0, 0.5),
         e => laps(e, e, 0),
     };
     let j = diagnose(&data, &f.vehicle, effect);
