@@ -41,6 +41,8 @@ enum Command {
     Drive(cli::drive::Args),
     /// The paper's iterative Double-GPR experiment: Table II, Fig. 4 and Fig. 5.
     Experiment(cli::experiment::Args),
+    /// Find, name and fit the physical effects the model misses.
+    Diagnose(cli::diagnose::Args),
 }
 
 fn main() -> ExitCode {
@@ -57,6 +59,7 @@ fn main() -> ExitCode {
         Command::Plan(a) => cli::plan::run(a),
         Command::Drive(a) => cli::drive::run(a),
         Command::Experiment(a) => cli::experiment::run(a),
+        Command::Diagnose(a) => cli::diagnose::run(a),
     };
     cli::finish(result)
 }
