@@ -4,7 +4,8 @@
 //!
 //! `cargo bench --bench plan` (release). `PITWALL_BENCH_TRACKS=Tokyo,Monza` picks a subset
 //! (file stems, comma separated); `PITWALL_BENCH_DS` sets the grid spacing (default 5 m);
-//! `PITWALL_BENCH_WARM_FULL=1` also solves the warm start to convergence.
+//! `PITWALL_BENCH_WARM_FULL=1` also solves the warm start to convergence;
+//! `PITWALL_SHARED_TRACKS` overrides the track directory.
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -23,8 +24,12 @@ const TUM: [(&str, f64, f64, f64, f64); 2] = [
     ("Spa", 178.24, 228.0, f64::NAN, f64::NAN),
 ];
 
+/// The shared tracks: `../shared/tracks` next to the checkout, or `PITWALL_SHARED_TRACKS`
+/// (a git worktree elsewhere has no `../shared`).
 fn shared() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/tracks")
+    std::env::var_os("PITWALL_SHARED_TRACKS")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/tracks"))
 }
 
 struct Row {

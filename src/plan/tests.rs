@@ -245,6 +245,28 @@ fn experiment_time_plan() {
         &mut obs,
     )
     .unwrap();
+    // The experiment's call: one warm step with a changed (synthetic) compensation.
+    let comp = compensation::FnCompensation {
+        f: |p: &StagePoint| [-0.05 * p.x[0] * p.x[2], 0.2 * p.x[2]],
+        label: "synthetic".into(),
+    };
+    let w = plan_time(
+        &track,
+        &vehicle,
+        &config,
+        Start::Warm(&t),
+        &comp,
+        Some(1),
+        &mut quiet(),
+    )
+    .unwrap();
+    eprintln!(
+        "warm single step: {:.2} s, {:?}, lap {:.3} s, viol {:.2e}",
+        w.summary.solve_seconds,
+        w.summary.status,
+        w.lap_time_s(),
+        w.summary.max_constraint_violation
+    );
     eprintln!(
         "time: {:.3} s, {:?}, {} it, viol {:.2e}, opt {:.2e}, {:.2} s (qp {:.2} s)",
         t.summary.lap_time_s,
