@@ -576,7 +576,9 @@ fn predicted_by_stage(
 /// Runs the SQP from `w0`. `max_steps` (the `--steps` option) ends the solve after that many
 /// iterations with [`SolveStatus::StepLimit`]. `observer` sees every iteration.
 ///
-/// The trust region is a box per stage (`Delta_k` for all variables of stage `k`): the
+/// By default the trust region is one l_inf box (the classical method). With
+/// [`SqpSettings::stage_trust_regions`] it is a box per stage (`Delta_k` for all variables of
+/// stage `k`), an experiment that stalled on the stadium and the built-in circuit: the
 /// merit change and its prediction split exactly into per-stage parts, so a stage whose
 /// model is poor (actual reduction short of its predicted share by more than its own
 /// prediction plus the average) shrinks its box, and stages whose model is good grow theirs.
