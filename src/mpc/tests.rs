@@ -291,7 +291,7 @@ fn controller_qp_in_a_hairpin_agrees_with_clarabel() {
     // Drive into the first hairpin (s ~ 1180 m): braking, full lock range, the track edge
     // near, a nominal trajectory from the shifted previous solution.
     while plant.frenet().s < 1170.0 {
-        if plant.steps() % 25 == 0 {
+        if plant.steps().is_multiple_of(25) {
             let m = plant.measure();
             let cmd = ctrl.control(plant.time_s(), &m);
             plant.issue(cmd);
