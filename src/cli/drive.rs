@@ -59,6 +59,11 @@ pub struct Args {
     /// Rate of /vehicle/state records (Hz; must divide the plant rate).
     #[arg(long, default_value_t = 100.0)]
     pub state_rate_hz: f64,
+    /// Loop delay the MPC compensates by predicting the measured state ahead (s) [default:
+    /// the plant's mean delay, control_latency (latency + jitter) + steering_lag (delay +
+    /// tau_steer): 0.08 s for the real car, 0 for `--effects none`].
+    #[arg(long)]
+    pub delay_compensation_s: Option<f64>,
     /// Leave out the /pitwall/truth channel (tracking errors then use the measurements).
     #[arg(long)]
     pub no_truth: bool,
@@ -96,6 +101,12 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         mpc: MpcConfig {
             horizon: args.horizon,
             dt_s: 1.0 / args.control_rate_hz,
+            delay_compensation_s: args.delay_compensation_s.unwrap_or_else(|| {
+                effects
+                    .control_latency
+                    .map_or(0.0, |l| l.latency + l.jitter)
+                    + effects.steering_lag.map_or(0.0, |l| l.delay + l.tau_steer)
+            }),
             ..MpcConfig::default()
         },
         ..DriveConfig::default()

@@ -10,7 +10,10 @@
 //! 1. **State estimate** in Frenet coordinates: the measured position projected onto the centre
 //!    line with a [`crate::track::Projector`] seeded at the last foot point (crossovers cannot
 //!    capture it), `e_psi = psi - psi_track(s)`, and the arc length unwrapped across the lap
-//!    line (`s` of the QP keeps growing, so the previous solution stays comparable).
+//!    line (`s` keeps growing, so the previous solution stays comparable). Then the loop
+//!    delay is compensated: the estimate is predicted `delay_compensation_s` ahead with the
+//!    nominal model under the command already sent (without it, the real car's ~0.1 s from
+//!    measurement to road wheel makes the yaw mode oscillate on the straight at 70 m/s).
 //! 2. **Reference** from the plan, anchored at the car's arc length and advanced in time:
 //!    `t_0 = t_plan(s)`, `xref_k = plan(t_0 + k dt)`, `k = 1..N`. The `s` component is the plan's
 //!    progress from the car's own `s`, so its weight regulates speed along the plan without
