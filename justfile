@@ -4,7 +4,7 @@
 default: main
 
 main:
-    cargo run --release -- sim --out reports/run.mcap
+    cargo run -- sim --laps 3 --out reports/run.mcap
 
 # The test suite (what CI runs, after fmt and clippy).
 test:
