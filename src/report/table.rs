@@ -309,10 +309,14 @@ pub fn column_f64(
             .enumerate()
             .map(|(i, v)| match v {
                 None => Err(bad(i, "missing value: fill or drop the row".into())),
-                Some(t) => t
-                    .trim()
-                    .parse::<f64>()
-                    .map_err(|_| bad(i, format!("`{t}` is not a number: make the column numeric"))),
+                Some(t) => t.trim().parse::<f64>().map_err(|_| {
+                    bad(
+                        i,
+                        format!(
+                            "`{t}` is not a number (the column is not numeric): make it numeric"
+                        ),
+                    )
+                }),
             })
             .collect();
     }
