@@ -10,9 +10,7 @@ use pitwall::artefact::Header;
 use pitwall::gp::GpModel;
 use pitwall::mpc::{DriveConfig, MpcConfig, drive};
 use pitwall::plan;
-use pitwall::sim::{EffectsConfig, StopReason, io as sim_io};
-use pitwall::track::Track;
-use pitwall::vehicle::VehicleParams;
+use pitwall::sim::{StopReason, io as sim_io};
 
 /// Drive laps of the high-fidelity plant with the MPC tracking a plan (20 Hz, with the
 /// plant's latency), and record them (MCAP with JSON messages, CSV or Parquet).
@@ -74,10 +72,11 @@ pub struct Args {
 
 /// Runs `pitwall drive`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
-    let track = Track::load_or_default(args.track.as_deref()).context("loading the track")?;
-    let vehicle =
-        VehicleParams::load_or_default(args.vehicle.as_deref()).context("loading the vehicle")?;
-    let effects = EffectsConfig::from_spec(&args.effects, &vehicle)?.resolved(&vehicle);
+    let (track, vehicle, effects) = super::load_plant_setup(
+        args.track.as_deref(),
+        args.vehicle.as_deref(),
+        &args.effects,
+    )?;
     let (_, plan) = plan::io::read(&args.plan)
         .with_context(|| format!("reading the plan {}", args.plan.display()))?;
     let gp = match &args.gp {

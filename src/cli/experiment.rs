@@ -10,9 +10,6 @@ use pitwall::artefact::Header;
 use pitwall::experiment::{
     Event, Experiment, ExperimentConfig, Method, Preset, report, store::Store, summary,
 };
-use pitwall::sim::EffectsConfig;
-use pitwall::track::Track;
-use pitwall::vehicle::VehicleParams;
 
 /// Run the paper's experiment: iteration 0 on the curvature-optimal plan, then per method
 /// and iteration fit GPs on the method's laps, plan one warm-started time-optimal step, drive
@@ -68,12 +65,11 @@ pub struct Args {
 
 /// Runs `pitwall experiment`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
-    let track = Track::load_or_default(args.track.as_deref()).context("loading the track")?;
-    let vehicle =
-        VehicleParams::load_or_default(args.vehicle.as_deref()).context("loading the vehicle")?;
-    let effects = EffectsConfig::from_spec(&args.effects, &vehicle)
-        .context("reading --effects")?
-        .resolved(&vehicle);
+    let (track, vehicle, effects) = super::load_plant_setup(
+        args.track.as_deref(),
+        args.vehicle.as_deref(),
+        &args.effects,
+    )?;
     let (methods, iterations, trials) = args.preset.defaults();
     let mut config = ExperimentConfig {
         methods: args.methods.clone().unwrap_or(methods),

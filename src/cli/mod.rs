@@ -71,3 +71,24 @@ pub fn progress_bar(len: u64, message: &str) -> indicatif::ProgressBar {
     pb.set_message(message.to_string());
     pb
 }
+
+/// The track, the vehicle (nominal model) and the plant's resolved effects of a command that
+/// drives the plant (`sim`, `drive`, `experiment`): built-in defaults where a path is absent.
+pub fn load_plant_setup(
+    track: Option<&std::path::Path>,
+    vehicle: Option<&std::path::Path>,
+    effects: &str,
+) -> anyhow::Result<(
+    pitwall::track::Track,
+    pitwall::vehicle::VehicleParams,
+    pitwall::sim::EffectsConfig,
+)> {
+    use anyhow::Context;
+    let track = pitwall::track::Track::load_or_default(track).context("loading the track")?;
+    let vehicle =
+        pitwall::vehicle::VehicleParams::load_or_default(vehicle).context("loading the vehicle")?;
+    let effects = pitwall::sim::EffectsConfig::from_spec(effects, &vehicle)
+        .context("reading --effects")?
+        .resolved(&vehicle);
+    Ok((track, vehicle, effects))
+}

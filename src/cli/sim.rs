@@ -2,13 +2,10 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use serde_json::json;
 
 use pitwall::artefact::Header;
-use pitwall::sim::{self, BaselineConfig, EffectsConfig, StopReason, io as sim_io};
-use pitwall::track::Track;
-use pitwall::vehicle::VehicleParams;
+use pitwall::sim::{self, BaselineConfig, StopReason, io as sim_io};
 
 /// Simulate laps of the high-fidelity plant with the baseline driver and record them
 /// (MCAP with JSON messages, CSV or Parquet, per LOG_FORMAT.md).
@@ -57,10 +54,11 @@ pub struct Args {
 
 /// Runs `pitwall sim`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
-    let track = Track::load_or_default(args.track.as_deref()).context("loading the track")?;
-    let vehicle =
-        VehicleParams::load_or_default(args.vehicle.as_deref()).context("loading the vehicle")?;
-    let effects = EffectsConfig::from_spec(&args.effects, &vehicle)?.resolved(&vehicle);
+    let (track, vehicle, effects) = super::load_plant_setup(
+        args.track.as_deref(),
+        args.vehicle.as_deref(),
+        &args.effects,
+    )?;
     let mut config = BaselineConfig::default();
     config.plant.rate_hz = args.plant_rate_hz;
     config.plant.seed = args.seed;
