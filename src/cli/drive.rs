@@ -62,6 +62,13 @@ pub struct Args {
     /// tau_steer): 0.08 s for the real car, 0 for `--effects none`].
     #[arg(long)]
     pub delay_compensation_s: Option<f64>,
+    /// Combined-acceleration bound of the MPC as a fraction of mu g: `|a_x|` is limited to
+    /// what the friction circle leaves at the predicted lateral acceleration.
+    #[arg(long, default_value_t = 1.0)]
+    pub friction_circle: f64,
+    /// Drop the MPC's combined-acceleration bound (only the vehicle file's `a_x` limits).
+    #[arg(long)]
+    pub no_friction_circle: bool,
     /// Leave out the /pitwall/truth channel (tracking errors then use the measurements).
     #[arg(long)]
     pub no_truth: bool,
@@ -106,6 +113,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
                     .map_or(0.0, |l| l.latency + l.jitter)
                     + effects.steering_lag.map_or(0.0, |l| l.delay + l.tau_steer)
             }),
+            friction_circle: (!args.no_friction_circle).then_some(args.friction_circle),
             ..MpcConfig::default()
         },
         ..DriveConfig::default()

@@ -44,6 +44,15 @@ pub struct Args {
     /// Base seed of the plant draws and GP subsets.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Friction circle of every plan, as a fraction of the nominal mu g (all methods)
+    /// [default: 0.6, the highest grip at which the nominal MPC drives the nominal plan on
+    /// the real car; see `experiment::EXPERIMENT_PLAN_GRIP`].
+    #[arg(long)]
+    pub friction_circle: Option<f64>,
+    /// Combined-acceleration bound of the MPC, as a fraction of mu g (all methods)
+    /// [default: 0.8].
+    #[arg(long)]
+    pub mpc_friction_circle: Option<f64>,
     /// Largest subset the GP hyperparameters are tuned on (the paper's 4000).
     #[arg(long, default_value_t = 4000)]
     pub max_hyper: usize,
@@ -80,6 +89,12 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         ..Default::default()
     };
     config.gp.max_hyper = args.max_hyper;
+    if let Some(f) = args.friction_circle {
+        config.plan.friction_circle = Some(f);
+    }
+    if let Some(f) = args.mpc_friction_circle {
+        config.mpc_friction_circle = Some(f);
+    }
     let mut inputs: Vec<PathBuf> = Vec::new();
     inputs.extend(args.track.iter().cloned());
     inputs.extend(args.vehicle.iter().cloned());

@@ -174,6 +174,25 @@ impl Preset {
     }
 }
 
+/// Friction circle of every plan of the experiment (iteration 0, the nominal time-optimal
+/// plan and every GP step), as a fraction of the nominal `min(mu) g`; the same for all methods.
+///
+/// Measured on the built-in circuit against the real car (data/effects/default.toml, seeds
+/// 0-2), nominal MPC with the bound [`EXPERIMENT_MPC_GRIP`]: the nominal time-optimal plan at
+/// 0.6 (101.0 s) is driven on every seed (103.7-103.8 s); at 0.7 (96.2 s) and 0.8 (92.6 s) the
+/// car leaves the track on every seed (braking into the hairpin at s ~ 1200 m or the bend at
+/// s ~ 2190 m). The nominal model overestimates the real car's grip where it matters: combined
+/// braking and cornering (friction ellipse, rear-biased brakes with pitch transfer), traction
+/// on the rear axle alone, and the load sensitivity of the loaded tyres. The paper's Non-GPR
+/// laps are about 1 s off its plan; a plan the car cannot drive at all gives no laps to learn
+/// from.
+pub const EXPERIMENT_PLAN_GRIP: f64 = 0.6;
+
+/// Friction circle of the experiment's MPC (all methods): at 0.8 the 0.6 plan is driven with
+/// no QP failure on seeds 0-2 (at 1.0: 5-12 failures per lap; without the bound the car leaves
+/// the track at s ~ 2195 m on every seed).
+pub const EXPERIMENT_MPC_GRIP: f64 = 0.8;
+
 /// Settings of an experiment.
 #[derive(Debug, Clone, Serialize)]
 pub struct ExperimentConfig {
@@ -202,6 +221,9 @@ pub struct ExperimentConfig {
     /// (the 2 cores are shared) and a resumed run reproduces an uninterrupted one. The QP
     /// times are still measured and reported per lap.
     pub mpc_qp_budget_s: Option<f64>,
+    /// Combined-acceleration bound of the MPC as a fraction of `min(mu) g`
+    /// ([`crate::mpc::MpcConfig::friction_circle`]); default [`EXPERIMENT_MPC_GRIP`].
+    pub mpc_friction_circle: Option<f64>,
     /// Worker threads of the parallel numerics (GP fits and predictions); `None`: rayon's
     /// default (all cores). With 1 the run is bitwise reproducible: rayon's adaptive splits
     /// make parallel float sums differ in the last bits between runs, which the closed loop
@@ -219,7 +241,10 @@ impl Default for ExperimentConfig {
             seed: 0,
             features: PAPER_FEATURES.iter().map(|s| s.to_string()).collect(),
             gp: GpConfig::default(),
-            plan: PlanConfig::default(),
+            plan: PlanConfig {
+                friction_circle: Some(EXPERIMENT_PLAN_GRIP),
+                ..PlanConfig::default()
+            },
             residual: ResidualConfig::default(),
             process: ProcessConfig {
                 // A lap that ends off the track is still data (the paper's GPR-Plan laps).
@@ -228,6 +253,7 @@ impl Default for ExperimentConfig {
             },
             plant_rate_hz: 500.0,
             mpc_qp_budget_s: None,
+            mpc_friction_circle: Some(EXPERIMENT_MPC_GRIP),
             threads: None,
         }
     }
@@ -299,6 +325,15 @@ impl ExperimentConfig {
                 "pass a positive number of seconds, or none for no budget",
             );
         }
+        if let Some(f) = self.mpc_friction_circle
+            && !(f.is_finite() && f > 0.0 && f <= 2.0)
+        {
+            return bad(
+                "mpc-friction-circle",
+                f.to_string(),
+                "pass a fraction of mu g in (0, 2]",
+            );
+        }
         self.gp.validate().map_err(|e| ExperimentError::BadConfig {
             field: "gp",
             value: String::new(),
@@ -322,6 +357,7 @@ impl ExperimentConfig {
             "process": self.process,
             "plant_rate_hz": self.plant_rate_hz,
             "mpc_qp_budget_s": self.mpc_qp_budget_s,
+            "mpc_friction_circle": self.mpc_friction_circle,
         })
     }
 }

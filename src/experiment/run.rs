@@ -397,6 +397,7 @@ impl Experiment<'_> {
             mpc: {
                 let mut m = MpcConfig::default();
                 m.qp.time_limit_s = self.config.mpc_qp_budget_s.unwrap_or(f64::INFINITY);
+                m.friction_circle = self.config.mpc_friction_circle;
                 m
             },
             // Truth recorded: the tracking errors are of the true state; the GP data are

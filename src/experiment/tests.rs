@@ -55,8 +55,9 @@ fn short_config() -> ExperimentConfig {
     c.gp.max_hyper = 300;
     c.gp.screen_n = 150;
     c.gp.restarts = 1;
-    // A capped nominal solve: every method starts from the same plan either way.
-    c.plan.sqp.max_iterations = 8;
+    // The nominal solve runs to convergence, as in the experiment: from a capped solve's
+    // point (constraint violation ~0.4 m on the oval) the single GP step raised the violation
+    // and the planner kept its start, so GPR-Plan's plan was bitwise Non-GPR's.
     // Bitwise reproducible, so that resume can be compared exactly.
     c.threads = Some(1);
     c

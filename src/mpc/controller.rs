@@ -27,8 +27,10 @@
 //! 5. **Linearisation** of the Euler step `x + f(x, u) dt` at every stage with num-dual
 //!    ([`Model::linearize_euler`]): `A_k, B_k, D_k`, written in place.
 //! 6. **QP** ([`super::qp`]), bounds: track `-(w_r - m) <= e_y <= w_l - m` softened, steering lock,
-//!    `a_x` limits (with the power cap `p_max / (m vx_bar)` when the vehicle file has one), and
-//!    the steering rate `|delta_k - delta_{k-1}| <= rate_max dt`.
+//!    `a_x` limits (with the power cap `p_max / (m vx_bar)` when the vehicle file has one, and
+//!    the friction circle `|a_x| <= sqrt(R^2 - (vx_bar r_bar)^2)`, see
+//!    [`MpcConfig::friction_circle`]), and the steering rate `|delta_k - delta_{k-1}| <=
+//!    rate_max dt`.
 //! 7. **Fallback**: a QP that fails (error, iteration or time limit, numerical trouble) is
 //!    counted, and the previous solution shifted one step is applied instead.
 
@@ -75,7 +77,19 @@ pub struct MpcConfig {
     /// ahead with the nominal model and the command already sent, before the QP (a command
     /// reaches the road wheels only after the link latency, the actuator delay and lag).
     pub delay_compensation_s: f64,
+    /// Combined-acceleration limit of the QP as a fraction of `min(mu) g` (the planner's
+    /// friction circle): at every stage `|a_x| <= sqrt(R^2 - a_y^2)` with `a_y = vx r` of the
+    /// nominal trajectory, but never tighter than [`MIN_AX_AUTHORITY_M_S2`]. The nominal model
+    /// has no combined slip, so without it the MPC brakes at the full `a_x` limit in the middle
+    /// of a corner the car already takes at the lateral limit, and the real car spins. `None`:
+    /// only the box limits of the vehicle file.
+    pub friction_circle: Option<f64>,
 }
+
+/// Least `|a_x|` (m/s^2) the friction-circle bound leaves the MPC at any lateral acceleration:
+/// a car above the lateral limit must still be able to brake a little (and to hold its speed
+/// against drag), or the QP could not correct a speed error at all.
+pub const MIN_AX_AUTHORITY_M_S2: f64 = 1.0;
 
 impl Default for MpcConfig {
     /// The paper's settings: N = 30 at 0.05 s, the weights of [`CostWeights::default`], soft
@@ -94,6 +108,7 @@ impl Default for MpcConfig {
                 ..QpSettings::default()
             },
             delay_compensation_s: DEFAULT_DELAY_S,
+            friction_circle: Some(1.0),
         }
     }
 }
@@ -132,6 +147,15 @@ impl MpcConfig {
                 "a positive rate in rad/s (infinite: no bound)",
             );
         }
+        if let Some(f) = self.friction_circle
+            && !(f.is_finite() && f > 0.0 && f <= 2.0)
+        {
+            return bad(
+                "friction_circle (--friction-circle)",
+                f,
+                "a fraction of mu g in (0, 2] (1: the nominal tyre limit)",
+            );
+        }
         if !(self.delay_compensation_s.is_finite()
             && (0.0..=1.0).contains(&self.delay_compensation_s))
         {
@@ -161,6 +185,7 @@ impl MpcConfig {
             "qp_time_limit_s": self.qp.time_limit_s,
             "qp_max_iter": self.qp.max_iter,
             "delay_compensation_s": self.delay_compensation_s,
+            "friction_circle": self.friction_circle,
         })
     }
 }
@@ -292,6 +317,8 @@ pub struct MpcController {
     ax_max_m_s2: f64,
     power_w_per_kg: Option<f64>,
     vx_min_m_s: f64,
+    /// Radius of the combined-acceleration bound (m/s^2), if any.
+    friction_radius_m_s2: Option<f64>,
     edge_margin_m: f64,
     // Estimator.
     last_s_m: Option<f64>,
@@ -368,6 +395,9 @@ impl MpcController {
                 .power_limit
                 .map(|p| p.p_max / vehicle.chassis.mass_kg),
             vx_min_m_s: lim.vx_min_m_s,
+            friction_radius_m_s2: config.friction_circle.map(|f| {
+                f * vehicle.tire.front.mu.min(vehicle.tire.rear.mu) * crate::vehicle::G_M_S2
+            }),
             edge_margin_m: config
                 .edge_margin_m
                 .unwrap_or(0.5 * vehicle.chassis.chassis_width_m),
@@ -441,6 +471,11 @@ impl MpcController {
     /// The QP of the last step (tests, cross-checks).
     pub fn last_qp(&self) -> &MpcQp {
         &self.qp
+    }
+
+    /// The nominal trajectory of the last step's linearisation (`x_bar_0..x_bar_N`).
+    pub fn nominal_states(&self) -> &[StateVector] {
+        &self.x_bar
     }
 
     /// The trajectory applied at the last step (solution, or the shifted previous one).
@@ -613,10 +648,17 @@ impl MpcController {
             if let Some(p) = self.power_w_per_kg {
                 ax_max = ax_max.min(p / xb[0]);
             }
-            let ax_max = ax_max.max(self.ax_min_m_s2);
+            let mut ax_min = self.ax_min_m_s2;
+            if let Some(r) = self.friction_radius_m_s2 {
+                let ay = xb[0] * xb[2];
+                let room = (r * r - ay * ay).max(0.0).sqrt().max(MIN_AX_AUTHORITY_M_S2);
+                ax_max = ax_max.min(room);
+                ax_min = ax_min.max(-room);
+            }
+            let ax_max = ax_max.max(ax_min);
             self.qp.set_input_bounds(
                 k,
-                &InputVector::new(-self.steer_max_rad, self.ax_min_m_s2),
+                &InputVector::new(-self.steer_max_rad, ax_min),
                 &InputVector::new(self.steer_max_rad, ax_max),
             );
             self.qp.set_input_reference(k, &self.u_ref[k]);

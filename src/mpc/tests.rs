@@ -115,6 +115,9 @@ fn nominal_plant_tracks_a_feasible_reference_within_5_cm() {
     };
     // This plant has no loop delay to compensate.
     config.mpc.delay_compensation_s = 0.0;
+    // No wall-clock budget: the test checks tracking, and on a loaded machine the 25 ms
+    // budget turns slow solves into fallbacks (the solve times are the benchmark's business).
+    config.mpc.qp.time_limit_s = f64::INFINITY;
     // A stiffer lateral weight than the default 10 (the paper gives no numbers): with 10 the
     // MPC trades 5-7 cm of e_y in the chicane for smoother steering (measured: 10 -> 6.6 cm,
     // 50 -> 5.0 cm, 200 -> 3.5 cm at most).
@@ -220,6 +223,8 @@ fn gp_from_a_previous_lap_reduces_the_tracking_error_on_the_real_car() {
         laps: 2,
         ..DriveConfig::default()
     };
+    // No wall-clock budget (results independent of the machine's load).
+    config.mpc.qp.time_limit_s = f64::INFINITY;
     let data = drive(&track, &vehicle, &plan, None, &config, &mut |_, _| {}).unwrap();
     eprintln!(
         "data run: {} failures {:?} tracking {:?}",
@@ -335,4 +340,93 @@ fn controller_qp_in_a_hairpin_agrees_with_clarabel() {
         sol.cost,
         r.cost
     );
+}
+
+#[test]
+fn friction_circle_bound_leaves_a_x_what_the_lateral_acceleration_does_not_use() {
+    use crate::mpc::controller::MIN_AX_AUTHORITY_M_S2;
+    use crate::mpc::qp::IDX_ACCEL;
+    use crate::sim::{Controller, Plant, PlantConfig};
+    let track = Track::builtin_default();
+    let vehicle = VehicleParams::builtin_default();
+    let plan = plan_curvature(
+        &track,
+        &vehicle,
+        &PlanConfig {
+            friction_circle: Some(0.6),
+            ..PlanConfig::default()
+        },
+    )
+    .unwrap();
+    let grip = 0.8;
+    let radius = grip * vehicle.tire.front.mu.min(vehicle.tire.rear.mu) * crate::vehicle::G_M_S2;
+    let lim = &vehicle.limits;
+    let p_per_kg = vehicle
+        .effects
+        .power_limit
+        .map(|p| p.p_max / vehicle.chassis.mass_kg);
+    for bound in [Some(grip), None] {
+        let config = MpcConfig {
+            friction_circle: bound,
+            ..MpcConfig::default()
+        };
+        let mut ctrl = MpcController::new(&track, &vehicle, &plan, None, &config).unwrap();
+        let fx = EffectsConfig::real_car();
+        let mut plant = Plant::new(&track, &vehicle, &fx, &PlantConfig::default()).unwrap();
+        drive::start_on_plan(&mut plant, &track, &plan);
+        // Into the first hairpin (s ~ 1180 m): the horizon spans braking and the apex.
+        let mut tightest = f64::INFINITY;
+        while plant.frenet().s < 1190.0 {
+            if plant.steps().is_multiple_of(25) {
+                let m = plant.measure();
+                let cmd = ctrl.control(plant.time_s(), &m);
+                plant.issue(cmd);
+                let qp = ctrl.last_qp();
+                for (k, xb) in ctrl.nominal_states()[..config.horizon].iter().enumerate() {
+                    let (lo, hi) = qp.input_bounds(k);
+                    let mut box_hi = lim.ax_max_m_s2;
+                    if let Some(p) = p_per_kg {
+                        box_hi = box_hi.min(p / xb[0]);
+                    }
+                    let (want_lo, want_hi) = match bound {
+                        Some(_) => {
+                            let ay = xb[0] * xb[2];
+                            let room = (radius * radius - ay * ay)
+                                .max(0.0)
+                                .sqrt()
+                                .max(MIN_AX_AUTHORITY_M_S2);
+                            (lim.ax_min_m_s2.max(-room), box_hi.min(room))
+                        }
+                        None => (lim.ax_min_m_s2, box_hi),
+                    };
+                    let want_hi = want_hi.max(want_lo);
+                    assert!(
+                        (lo[IDX_ACCEL] - want_lo).abs() < 1e-12,
+                        "k {k}: {lo} vs {want_lo}"
+                    );
+                    assert!(
+                        (hi[IDX_ACCEL] - want_hi).abs() < 1e-12,
+                        "k {k}: {hi} vs {want_hi}"
+                    );
+                    // Combined: braking room plus the lateral acceleration stays on the circle
+                    // (or at the floor of braking authority).
+                    let ay = xb[0] * xb[2];
+                    if bound.is_some() && -lo[IDX_ACCEL] > MIN_AX_AUTHORITY_M_S2 {
+                        assert!(
+                            (lo[IDX_ACCEL].hypot(ay) - radius).abs() < 1e-9
+                                || lo[IDX_ACCEL] == lim.ax_min_m_s2
+                        );
+                    }
+                    tightest = tightest.min(-lo[IDX_ACCEL]);
+                }
+            }
+            plant.step(false);
+        }
+        match bound {
+            // At the apex the plan's 0.6 mu g of lateral acceleration leaves sqrt(0.8^2 - 0.6^2)
+            // = 0.53 mu g = 7.8 m/s^2 of the 12 m/s^2 braking.
+            Some(_) => assert!(tightest < 8.0, "tightest braking {tightest}"),
+            None => assert_eq!(tightest, -lim.ax_min_m_s2),
+        }
+    }
 }
