@@ -7,48 +7,13 @@
 //! fitted, one held out) of about 1600 samples each at 20 Hz.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::OnceLock;
 
 use pitwall::track::Track;
 use pitwall::vehicle::VehicleParams;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_pitwall"))
-}
-
-/// `../shared` beside the repository or further up (a worktree).
-fn shared() -> PathBuf {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    root.ancestors()
-        .map(|p| p.join("shared"))
-        .find(|p| p.join("realdata").exists())
-        .expect("../shared/realdata next to the repository")
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
-
-struct Run {
-    code: i32,
-    stdout: String,
-    stderr: String,
-}
-
-fn run(args: &[&str]) -> Run {
-    let out = bin().args(args).output().expect("run pitwall");
-    Run {
-        code: out.status.code().unwrap_or(-1),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
-}
-
-fn json_of(r: &Run) -> serde_json::Value {
-    assert_eq!(r.code, 0, "stderr:\n{}", r.stderr);
-    serde_json::from_str(&r.stdout).unwrap_or_else(|e| panic!("{e}: {}", r.stdout))
-}
+mod common;
+use common::*;
 
 /// A directory kept for the whole test binary: the tracks and the nominal vehicle.
 struct Fixture {

@@ -3,36 +3,14 @@
 //! clear error for a plan of another track.
 
 use std::path::Path;
-use std::process::Command;
 
 use pitwall::artefact::Header;
 use pitwall::plan::{PlanConfig, io as plan_io, plan_curvature};
 use pitwall::track::Track;
 use pitwall::vehicle::VehicleParams;
 
-struct Run {
-    code: i32,
-    stdout: String,
-    stderr: String,
-}
-
-fn run_in(dir: &Path, args: &[&str]) -> Run {
-    let out = Command::new(env!("CARGO_BIN_EXE_pitwall"))
-        .current_dir(dir)
-        .env("SOURCE_DATE_EPOCH", "1700000000")
-        .args(args)
-        .output()
-        .expect("run pitwall");
-    Run {
-        code: out.status.code().unwrap_or(-1),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
-}
-
-fn json_of(r: &Run) -> serde_json::Value {
-    serde_json::from_str(&r.stdout).unwrap_or_else(|e| panic!("{e}: {}\n{}", r.stdout, r.stderr))
-}
+mod common;
+use common::*;
 
 /// A curvature-optimal plan of the built-in circuit at 60 % of the grip, written with the
 /// library. (Workaround: `pitwall plan --mode curvature` writes `optimality_residual = NaN`,
@@ -77,7 +55,7 @@ fn drives_a_lap_reports_the_issue_keys_and_the_log_ingests_again() {
         ],
     );
     assert_eq!(r.code, 0, "stderr:\n{}", r.stderr);
-    let j = json_of(&r);
+    let j = json_any(&r);
     let lap = j["lap_times_s"][0].as_f64().unwrap();
     // The plan at 60 % grip laps in about 105 s; the MPC follows it in time.
     assert!((95.0..115.0).contains(&lap), "{lap}");
@@ -103,7 +81,7 @@ fn drives_a_lap_reports_the_issue_keys_and_the_log_ingests_again() {
         &["ingest", "lap.mcap", "--out", "laps.parquet", "--json"],
     );
     assert_eq!(ing.code, 0, "ingest stderr:\n{}", ing.stderr);
-    let ij = json_of(&ing);
+    let ij = json_any(&ing);
     // The drive's lap is complete in the lap table too (the log runs past the line), with
     // the same time to within the 20 Hz resampling and the line interpolation.
     assert_eq!(ij["laps"], 1, "{ij}");

@@ -3,7 +3,6 @@
 //! test (bounded fuzzing) of the MCAP, CDR and CSV readers.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
 
 use pitwall::artefact::Header;
 use pitwall::log::{
@@ -13,43 +12,13 @@ use pitwall::log::{
 use pitwall::track::Track;
 use proptest::prelude::*;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_pitwall"))
-}
+mod common;
+use common::*;
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/data")
         .join(name)
-}
-
-/// `../shared` beside the repository (CI, main checkout) or two levels up (a worktree).
-fn shared() -> PathBuf {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    root.ancestors()
-        .map(|p| p.join("shared"))
-        .find(|p| p.join("realdata").exists())
-        .expect("../shared/realdata next to the repository (CI copies it there)")
-}
-
-struct Run {
-    code: i32,
-    stdout: String,
-    stderr: String,
-}
-
-fn run(args: &[&str]) -> Run {
-    let out = bin().args(args).output().expect("run pitwall");
-    Run {
-        code: out.status.code().unwrap_or(-1),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
-}
-
-fn json_of(r: &Run) -> serde_json::Value {
-    assert_eq!(r.code, 0, "stderr:\n{}", r.stderr);
-    serde_json::from_str(&r.stdout).unwrap_or_else(|e| panic!("{e}: {}", r.stdout))
 }
 
 fn header() -> Header {

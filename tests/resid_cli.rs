@@ -2,8 +2,7 @@
 //! answers on laps of the nominal model itself, parameter recovery on laps of the plant with
 //! every effect off, every bad input, and the real IAC log (numbers printed, not asserted).
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::path::Path;
 
 use pitwall::artefact::Header;
 use pitwall::residual::synthetic::{SyntheticConfig, generate};
@@ -12,42 +11,8 @@ use pitwall::track::Track;
 use pitwall::vehicle::{Model, ModelParams, VehicleParams};
 use polars::prelude::*;
 
-fn bin() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_pitwall"))
-}
-
-/// `../shared` beside the repository (CI, main checkout) or further up (a worktree).
-fn shared() -> PathBuf {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    root.ancestors()
-        .map(|p| p.join("shared"))
-        .find(|p| p.join("realdata").exists())
-        .expect("../shared/realdata next to the repository (CI copies it there)")
-}
-
-struct Run {
-    code: i32,
-    stdout: String,
-    stderr: String,
-}
-
-fn run(args: &[&str]) -> Run {
-    let out = bin().args(args).output().expect("run pitwall");
-    Run {
-        code: out.status.code().unwrap_or(-1),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
-}
-
-fn json_of(r: &Run) -> serde_json::Value {
-    assert_eq!(r.code, 0, "stderr:\n{}", r.stderr);
-    serde_json::from_str(&r.stdout).unwrap_or_else(|e| panic!("{e}: {}", r.stdout))
-}
-
-fn s(p: &Path) -> &str {
-    p.to_str().unwrap()
-}
+mod common;
+use common::*;
 
 /// The true vehicle of the synthetic tests: built-in, every effect off.
 fn truth() -> VehicleParams {

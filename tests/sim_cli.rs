@@ -2,41 +2,17 @@
 //! output formats read back by the ingest readers, byte-identical reruns, the partial log of
 //! a run that leaves the track, and clear errors for bad options.
 
-use std::path::Path;
-use std::process::Command;
-
 use pitwall::log::{ReadOptions, read_log};
 
-struct Run {
-    code: i32,
-    stdout: String,
-    stderr: String,
-}
-
-fn run_in(dir: &Path, args: &[&str]) -> Run {
-    let out = Command::new(env!("CARGO_BIN_EXE_pitwall"))
-        .current_dir(dir)
-        .env("SOURCE_DATE_EPOCH", "1700000000")
-        .args(args)
-        .output()
-        .expect("run pitwall");
-    Run {
-        code: out.status.code().unwrap_or(-1),
-        stdout: String::from_utf8_lossy(&out.stdout).into_owned(),
-        stderr: String::from_utf8_lossy(&out.stderr).into_owned(),
-    }
-}
-
-fn json_of(r: &Run) -> serde_json::Value {
-    serde_json::from_str(&r.stdout).unwrap_or_else(|e| panic!("{e}: {}\n{}", r.stdout, r.stderr))
-}
+mod common;
+use common::*;
 
 #[test]
 fn defaults_drive_one_lap_of_the_builtin_track_and_write_mcap() {
     let dir = tempfile::tempdir().unwrap();
     let r = run_in(dir.path(), &["sim", "--json"]);
     assert_eq!(r.code, 0, "stderr:\n{}", r.stderr);
-    let j = json_of(&r);
+    let j = json_any(&r);
     assert_eq!(j["laps"], 1);
     let lap = j["lap_times_s"][0].as_f64().unwrap();
     // The built-in 4.5 km circuit at 80 % of the grip limit: 100-130 s.
@@ -97,7 +73,7 @@ fn reruns_are_byte_identical_and_seeds_change_the_lap() {
         let a: Vec<&str> = a.iter().map(String::as_str).collect();
         let r = run_in(dir.path(), &a);
         assert_eq!(r.code, 0, "{}", r.stderr);
-        json_of(&r)
+        json_any(&r)
     };
     let a = go("a.mcap", "5");
     let b = go("b.mcap", "5");
@@ -130,7 +106,7 @@ fn csv_and_parquet_outputs_read_back() {
             ],
         );
         assert_eq!(r.code, 0, "{out}: {}", r.stderr);
-        let j = json_of(&r);
+        let j = json_any(&r);
         assert_eq!(
             j["effects_on"],
             serde_json::json!(["aero_downforce", "road_grade", "power_limit"])
@@ -167,7 +143,7 @@ fn a_car_that_cannot_be_driven_ends_with_a_message_and_a_partial_log() {
         "exit 1: ran, but the lap was not completed\n{}",
         r.stderr
     );
-    let j = json_of(&r);
+    let j = json_any(&r);
     assert_eq!(j["laps"], 0);
     assert_eq!(j["lap_times_s"], serde_json::json!([]));
     let reason = j["stop"]["reason"].as_str().unwrap();
