@@ -4,7 +4,7 @@
 default: main
 
 main:
-    cargo run -- sim --laps 3 --out reports/run.mcap
+    cargo run -- experiment --preset quick --out reports/quick
 
 # The test suite (what CI runs, after fmt and clippy).
 test:
