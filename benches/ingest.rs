@@ -108,7 +108,7 @@ fn main() {
     }
     let rate = messages as f64 / best;
     println!(
-        "read_mcap (streamed, zstd, CRC-checked, JSON decoded), best of 5: wall {:.3} s = {:.2} million messages/s",
+        "read_mcap (streamed, lz4 chunks, CRC-checked, JSON decoded), best of 5: wall {:.3} s = {:.2} million messages/s",
         best,
         rate / 1e6
     );

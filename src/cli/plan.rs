@@ -32,8 +32,9 @@ pub struct Args {
     /// Previous plan to start from (instead of the curvature-optimal line). Time mode only.
     #[arg(long)]
     pub warm: Option<PathBuf>,
-    /// Take at most this many SQP steps (the paper's single update step is `--steps 1`); the
-    /// plan is then flagged `step_limit` with its constraint violation.
+    /// Take this many accepted SQP steps, then stop (the paper's single update step is
+    /// `--steps 1`); trial steps the trust region rejects do not count. The plan is then
+    /// flagged `step_limit` with its constraint violation.
     #[arg(long)]
     pub steps: Option<usize>,
     /// Stage spacing along the track (m).
@@ -105,13 +106,20 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     let result = match args.mode {
         PlanMode::Curvature => plan::plan_curvature(&track, &vehicle, &config)?,
         PlanMode::Time => {
+            // With --steps the bar counts accepted steps (rejected trials do not count).
             let bar = super::progress_bar(args.steps.unwrap_or(args.max_iter) as u64, "sqp");
+            let mut taken = 0u64;
             let start = match &warm {
                 Some(p) => Start::Warm(p),
                 None => Start::Curvature,
             };
             let mut observe = |l: &plan::IterationLog| {
-                bar.set_position(l.iteration as u64);
+                taken += u64::from(l.accepted);
+                bar.set_position(if args.steps.is_some() {
+                    taken
+                } else {
+                    l.iteration as u64
+                });
                 bar.set_message(format!("T {:.3} s viol {:.1e}", l.objective, l.violation));
             };
             let r = plan::plan_time(
@@ -157,6 +165,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
             "stages": s.stages,
             "lap_time_s": s.lap_time_s,
             "start_lap_time_s": s.start_lap_time_s,
+            "start_violation": s.start_violation,
             "solve_seconds": s.solve_seconds,
             "converged": s.converged,
             "status": s.status,

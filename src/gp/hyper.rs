@@ -20,8 +20,9 @@
 //!    Hessian of $-\log p/n$ there is taken by central differences of the gradient
 //!    ($2(d+2)$ cheap evaluations).
 //! 2. $\sqrt{\text{screen\_n} \cdot n_h}$ points (when $n_h > 4\,$screen_n), then all $n_h$
-//!    points: a damped quasi-Newton iteration from the previous optimum, started with that
-//!    Hessian and updated by BFGS, with Armijo backtracking. The per-point curvature hardly
+//!    points: a damped quasi-Newton iteration from the previous optimum, started with the
+//!    central-difference Hessian of the previous stage (taken again at its optimum) and
+//!    updated by BFGS, with Armijo backtracking. The per-point curvature hardly
 //!    changes between nested subsets, so a stage usually needs 2–4 evaluations; L-BFGS,
 //!    which starts without curvature, took 12–20 at $n_h = 4000$ (3 s each on this
 //!    machine). If the iteration stalls, L-BFGS takes over from its best point.
@@ -669,11 +670,18 @@ pub(crate) fn fit(
             seconds: ts.elapsed().as_secs_f64(),
             starts: runs.into_iter().map(|r| r.report).collect(),
         });
-        if k == 0
-            && sizes.len() > 1
+        // A fresh finite-difference Hessian at the end of every stage but the last: on the
+        // larger subset it is cheap next to one evaluation of the next stage (1414 points:
+        // ten gradients in 0.3 s against 0.8 s per evaluation at 4000) and closer to that
+        // stage's curvature than the BFGS-updated one from the screening subset, which
+        // left the 4000-point polish needing 7-8 evaluations.
+        if k + 1 < sizes.len()
             && let Some(b) = &stage_best
         {
-            hessian = fd_hessian(&xk, &yk, &b.0, config);
+            // Keeps the previous curvature if a perturbed evaluation failed.
+            if let Some(h) = fd_hessian(&xk, &yk, &b.0, config) {
+                hessian = Some(h);
+            }
             evaluations += 2 * b.0.len();
         }
         match stage_best {

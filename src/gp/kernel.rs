@@ -377,8 +377,6 @@ macro_rules! multiversion {
     };
 }
 
-pub(crate) use multiversion;
-
 #[inline(always)]
 fn exp_slice_impl<const FMA: bool>(buf: &mut [f64]) {
     for v in buf.iter_mut() {

@@ -1237,10 +1237,19 @@ mod tests {
                     );
                     continue;
                 }
-                // Same arithmetic in the same order: bit-identical.
+                // The means: same arithmetic in the same order, bit-identical.
                 assert_eq!(mean[i * 2 + o], p.mean[o]);
                 assert_eq!(mean_only[i * 2 + o], p.mean[o]);
-                assert_eq!(var[i * 2 + o], p.variance[o]);
+                // The variance is one matrix product per batch, whose summation order
+                // depends on the batch's shape; it is the prior variance minus a quadratic
+                // form of about its size, so the two agree to round-off of the prior.
+                let out = &model.outputs[o];
+                let prior = (out.hyper.signal_std * out.y_std).powi(2);
+                let (vb, vs) = (var[i * 2 + o], p.variance[o]);
+                assert!(
+                    (vb - vs).abs() <= 1e-13 * prior,
+                    "{vb} vs {vs} (prior {prior})"
+                );
             }
         }
     }

@@ -24,7 +24,7 @@
 //! [`GpPredictor`] evaluates a batch (e.g. the 30 points of an MPC horizon, all outputs) in
 //! one call into caller buffers, allocating nothing after construction.
 
-use faer::{MatMut, MatRef, Par};
+use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 
 use super::GpModel;
@@ -113,85 +113,24 @@ pub(crate) struct OutputCache {
     pub sf2: f64,
 }
 
-#[inline(always)]
-fn dot4_impl<const FMA: bool>(h: &[f64], m: usize, k: &[f64]) -> [f64; 4] {
-    let ma = |a: f64, b: f64, c: f64| if FMA { a.mul_add(b, c) } else { a * b + c };
-    let (h0, rest) = h.split_at(m);
-    let (h1, rest) = rest.split_at(m);
-    let (h2, h3) = rest.split_at(m);
-    let (h3, k) = (&h3[..m], &k[..m]);
-    let mut acc = [[0.0f64; 8]; 4];
-    // chunks_exact lets LLVM drop the bounds checks and keep the 4 x 8 lanes in registers.
-    let it = h0
-        .chunks_exact(8)
-        .zip(h1.chunks_exact(8))
-        .zip(h2.chunks_exact(8).zip(h3.chunks_exact(8)))
-        .zip(k.chunks_exact(8));
-    for (((a0, a1), (a2, a3)), kc) in it {
-        for l in 0..8 {
-            acc[0][l] = ma(a0[l], kc[l], acc[0][l]);
-            acc[1][l] = ma(a1[l], kc[l], acc[1][l]);
-            acc[2][l] = ma(a2[l], kc[l], acc[2][l]);
-            acc[3][l] = ma(a3[l], kc[l], acc[3][l]);
-        }
-    }
-    let mut out = [0.0; 4];
-    for (o, a) in out.iter_mut().zip(&acc) {
-        *o = ((a[0] + a[4]) + (a[1] + a[5])) + ((a[2] + a[6]) + (a[3] + a[7]));
-    }
-    for j in m / 8 * 8..m {
-        out[0] = ma(h0[j], k[j], out[0]);
-        out[1] = ma(h1[j], k[j], out[1]);
-        out[2] = ma(h2[j], k[j], out[2]);
-        out[3] = ma(h3[j], k[j], out[3]);
-    }
-    out
-}
-
-#[inline(always)]
-fn dot1_impl<const FMA: bool>(h: &[f64], m: usize, k: &[f64]) -> f64 {
-    let ma = |a: f64, b: f64, c: f64| if FMA { a.mul_add(b, c) } else { a * b + c };
-    let (h, k) = (&h[..m], &k[..m]);
-    let mut acc = [0.0f64; 8];
-    for (a, b) in h.chunks_exact(8).zip(k.chunks_exact(8)) {
-        for l in 0..8 {
-            acc[l] = ma(a[l], b[l], acc[l]);
-        }
-    }
-    let mut s = ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]));
-    for j in m / 8 * 8..m {
-        s = ma(h[j], k[j], s);
-    }
-    s
-}
-
-/// `sum_r (H_r . k_p)^2` for each point `p` (`ku` row-major `points x m`).
-#[inline(always)]
-fn quad_form_impl<const FMA: bool>(h: &[f64], m: usize, ku: &[f64], out: &mut [f64]) {
-    out.fill(0.0);
-    if m == 0 {
+/// `out[p] = |H k_p|^2` for the `p` points in `ku` (row-major `p x m`), through one matrix
+/// product `G = H K^T` into `g` (at least `rows * p`). As a product, `H` is read once per
+/// batch; hand-written per-point dot products of the 300 x 300 factor took 0.5 ms per
+/// output for 30 points, most of the predict time.
+fn quad_forms(h: &[f64], m: usize, ku: &[f64], g: &mut [f64], out: &mut [f64]) {
+    let p = out.len();
+    let rows = h.len().checked_div(m).unwrap_or(0);
+    if rows == 0 {
+        out.fill(0.0);
         return;
     }
-    let rows = h.len() / m;
-    let blocks = rows / 4;
-    for b in 0..blocks {
-        let hb = &h[b * 4 * m..(b + 1) * 4 * m];
-        for (p, o) in out.iter_mut().enumerate() {
-            let g = dot4_impl::<FMA>(hb, m, &ku[p * m..]);
-            *o += g[0] * g[0] + g[1] * g[1] + g[2] * g[2] + g[3] * g[3];
-        }
+    let hm = MatRef::from_row_major_slice(h, rows, m);
+    let kt = MatRef::from_column_major_slice(&ku[..p * m], m, p);
+    let gm = MatMut::from_column_major_slice_mut(&mut g[..rows * p], rows, p);
+    faer::linalg::matmul::matmul(gm, Accum::Replace, hm, kt, 1.0, Par::Seq);
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = g[i * rows..(i + 1) * rows].iter().map(|v| v * v).sum();
     }
-    for r in blocks * 4..rows {
-        let hr = &h[r * m..(r + 1) * m];
-        for (p, o) in out.iter_mut().enumerate() {
-            let g = dot1_impl::<FMA>(hr, m, &ku[p * m..]);
-            *o += g * g;
-        }
-    }
-}
-
-super::kernel::multiversion! {
-    fn quad_form(h: &[f64], m: usize, ku: &[f64], out: &mut [f64]) = quad_form_impl
 }
 
 /// Standardises a query row and divides it by the length scales.
@@ -250,7 +189,8 @@ impl GpModel {
         let m = out.variance.pivots.len();
         kernel_row(&a, &cache.xu, 0, cache.sf2, &mut ku[..m]);
         let mut q = [0.0];
-        quad_form(&out.variance.h, m, &ku[..m], &mut q);
+        let mut g = vec![0.0; out.variance.rows()];
+        quad_forms(&out.variance.h, m, &ku[..m], &mut g, &mut q);
         out.y_std * out.y_std * (cache.sf2 - q[0]).max(0.0)
     }
 
@@ -390,6 +330,7 @@ impl GpModel {
                 .iter()
                 .map(|o| Scratch {
                     ku: vec![0.0; max_batch * o.variance.pivots.len()],
+                    g: vec![0.0; max_batch * o.variance.rows()],
                     quad: vec![0.0; max_batch],
                     mean: vec![0.0; max_batch],
                 })
@@ -421,6 +362,8 @@ pub struct GpPredictor<'a> {
 struct Scratch {
     /// Kernel values at the pivots, row-major `max_batch x m`.
     ku: Vec<f64>,
+    /// $H k_{Uz}$ per point, column-major `rows x max_batch`.
+    g: Vec<f64>,
     /// $\|H k_{Uz}\|^2$ per point.
     quad: Vec<f64>,
     /// Means per point.
@@ -430,7 +373,7 @@ struct Scratch {
 /// Kernel values at the pivots for `p` points into `ku` (row-major `p x m`) and means into
 /// `mean`, for one output.
 fn batch_one(model: &GpModel, o: usize, z_rows: &[f64], s: &mut Scratch, want_var: bool) {
-    let Scratch { ku, quad, mean } = s;
+    let Scratch { ku, g, quad, mean } = s;
     let out = &model.outputs[o];
     let cache = &model.caches[o];
     let d = model.n_features();
@@ -449,7 +392,7 @@ fn batch_one(model: &GpModel, o: usize, z_rows: &[f64], s: &mut Scratch, want_va
         }
     }
     if want_var {
-        quad_form(&out.variance.h, m, &ku[..p * m], &mut quad[..p]);
+        quad_forms(&out.variance.h, m, &ku[..p * m], g, &mut quad[..p]);
     }
 }
 

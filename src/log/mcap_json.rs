@@ -4,7 +4,7 @@
 //!
 //! The file is read record by record through a buffered reader, so memory scales with the
 //! largest record (one chunk), not with the file. Each chunk is decompressed and checked
-//! against its CRC by the `mcap` crate's sans-io [`LinearReader`] (before any record is yielded); samples decoded from a
+//! against its CRC by [`super::chunk`] (before any record is decoded); samples decoded from a
 //! chunk are committed only when the chunk checks out, so a corrupt chunk is either an error
 //! naming its byte offset or, with `skip_bad_chunks`, a warning. A file cut short (a recorder
 //! killed mid-write) keeps every complete record before the cut and says where it stopped.
@@ -20,9 +20,9 @@ use std::io::{BufReader, Read};
 use std::path::{Path, PathBuf};
 
 use mcap::records::{Record, op};
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 
 use super::LogError;
+use super::chunk::ChunkDecoder;
 use super::raw::{ControlSample, RawLog, StateSample};
 use super::ros2;
 
@@ -122,6 +122,8 @@ struct McapDecoder<'o> {
     messages: usize,
     /// Log time of the last message kept (ns).
     last_log_time: Option<u64>,
+    /// Chunk decompression buffers, reused across chunks.
+    chunk: ChunkDecoder,
 }
 
 /// Where the record stream ended.
@@ -143,6 +145,7 @@ impl<'o> McapDecoder<'o> {
             pitwall_header: None,
             messages: 0,
             last_log_time: None,
+            chunk: ChunkDecoder::default(),
         }
     }
 
@@ -377,7 +380,7 @@ impl<'o> McapDecoder<'o> {
     }
 
     fn handle_chunk(&mut self, offset: u64, body: &[u8]) -> Result<(), LogError> {
-        let Record::Chunk { header, .. } = mcap::parse_record(op::CHUNK, body)
+        let Record::Chunk { header, data } = mcap::parse_record(op::CHUNK, body)
             .map_err(|e| self.mcap_err(offset, format!("bad chunk record: {e}")))?
         else {
             unreachable!("parse_record(CHUNK) returns a chunk");
@@ -401,45 +404,46 @@ impl<'o> McapDecoder<'o> {
             .map(|(&id, c)| (id, c.state.len(), c.control.len(), c.count))
             .collect();
         let (messages_before, last_before) = (self.messages, self.last_log_time);
-        // A sans-io reader over this one chunk record: it decompresses, checks the CRC before
-        // yielding anything (prevalidate), and refuses inner records longer than the chunk,
-        // so a corrupt length field cannot ask for a huge allocation.
-        let limit = header.uncompressed_size.max(header.compressed_size) as usize + 64;
-        let mut lr = LinearReader::new_with_options(
-            LinearReaderOptions::default()
-                .with_skip_start_magic(true)
-                .with_skip_end_magic(true)
-                .with_prevalidate_chunk_crcs(true)
-                .with_record_length_limit(limit),
-        );
-        let mut head = [0u8; 9];
-        head[0] = op::CHUNK;
-        head[1..].copy_from_slice(&(body.len() as u64).to_le_bytes());
-        let mut sources: [&[u8]; 2] = [&head, body];
+        // Decompression and CRC come first, so nothing of a corrupt chunk is decoded.
+        let mut decoder = std::mem::take(&mut self.chunk);
         let mut failure: Option<ChunkFailure> = None;
-        while let Some(ev) = lr.next_event() {
-            match ev {
-                Ok(LinearReadEvent::ReadRequest(need)) => {
-                    let src = if sources[0].is_empty() {
-                        &mut sources[1]
-                    } else {
-                        &mut sources[0]
+        match decoder.decode(
+            &header.compression,
+            &data,
+            header.uncompressed_size as usize,
+            header.uncompressed_crc,
+        ) {
+            Err(m) => failure = Some(ChunkFailure::Corrupt(m)),
+            Ok(records) => {
+                let mut pos = 0usize;
+                while pos < records.len() {
+                    let Some(head) = records.get(pos..pos + 9) else {
+                        failure = Some(ChunkFailure::Corrupt(format!(
+                            "a record header is cut off at byte {pos} of the content"
+                        )));
+                        break;
                     };
-                    let k = need.min(src.len());
-                    lr.insert(k).copy_from_slice(&src[..k]);
-                    lr.notify_read(k);
-                    *src = &src[k..];
-                }
-                Ok(LinearReadEvent::Record { opcode, data }) => {
+                    let opcode = head[0];
+                    let len = u64::from_le_bytes(head[1..9].try_into().expect("8 bytes"));
+                    let start = pos + 9;
+                    if len > (records.len() - start) as u64 {
+                        failure = Some(ChunkFailure::Corrupt(format!(
+                            "a record at byte {pos} of the content claims {len} bytes, more than \
+                             the chunk holds"
+                        )));
+                        break;
+                    }
+                    let rec = &records[start..start + len as usize];
+                    pos = start + len as usize;
                     let r = match opcode {
-                        op::MESSAGE => match split_message(data) {
+                        op::MESSAGE => match split_message(rec) {
                             Some((ch, t, d)) => self.handle_message(ch, t, d),
                             None => {
                                 Err(self.mcap_err(offset, "message record shorter than its header"))
                             }
                         },
                         op::SCHEMA | op::CHANNEL | op::METADATA => {
-                            match mcap::parse_record(opcode, data) {
+                            match mcap::parse_record(opcode, rec) {
                                 Ok(rec) => self.handle_meta(offset, rec),
                                 Err(e) => {
                                     Err(self.mcap_err(offset, format!("bad record in chunk: {e}")))
@@ -453,12 +457,9 @@ impl<'o> McapDecoder<'o> {
                         break;
                     }
                 }
-                Err(e) => {
-                    failure = Some(ChunkFailure::Corrupt(e.to_string()));
-                    break;
-                }
             }
         }
+        self.chunk = decoder;
         match failure {
             None => Ok(()),
             Some(failure) => {
@@ -722,9 +723,20 @@ fn missing(field: &str, _v: &Option<f64>) -> String {
 
 /// Fills `out[i]` with the number in field `names[i]` (None when absent or null).
 fn decode_fields(data: &[u8], names: &[&str], out: &mut [Option<f64>]) -> Result<(), String> {
+    // Writers keep the field order, so the search starts after the previous match.
+    let mut next = 0;
     let fast = scan_flat_object(data, |key, value| {
-        if let Some(i) = names.iter().position(|n| n.as_bytes() == key) {
-            out[i] = value;
+        let mut i = next;
+        for _ in 0..names.len() {
+            if i >= names.len() {
+                i = 0;
+            }
+            if short_eq(names[i].as_bytes(), key) {
+                out[i] = value;
+                next = i + 1;
+                break;
+            }
+            i += 1;
         }
     });
     if fast.is_ok() {
@@ -756,13 +768,20 @@ fn decode_fields(data: &[u8], names: &[&str], out: &mut [Option<f64>]) -> Result
     Ok(())
 }
 
+/// Byte equality of short keys, inline: slice `==` calls `memcmp`, whose call overhead was a
+/// tenth of the reader's time on keys of 1-8 bytes.
+#[inline]
+fn short_eq(a: &[u8], b: &[u8]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x == y)
+}
+
 /// Scans a flat JSON object whose values are numbers or null, calling `f(key, value)` per
 /// member. Returns `Err(())` for any other shape (the caller falls back to serde_json), so it
-/// never has to be a complete JSON parser.
+/// never has to be a complete JSON parser. It accepts ASCII only (keys are checked byte by
+/// byte, everything else it accepts is ASCII by construction), so it needs no UTF-8 pass;
+/// anything else goes to serde_json, which validates UTF-8.
 fn scan_flat_object(data: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Result<(), ()> {
-    // One UTF-8 check per message (a fast pass over ASCII); numbers are then sliced from it.
-    let text = std::str::from_utf8(data).map_err(|_| ())?;
-    let b = text.as_bytes();
+    let b = data;
     let mut i = skip_ws(b, 0);
     if b.get(i) != Some(&b'{') {
         return Err(());
@@ -782,7 +801,7 @@ fn scan_flat_object(data: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Resul
         let key_start = i + 1;
         let mut j = key_start;
         while j < b.len() && b[j] != b'"' {
-            if b[j] == b'\\' {
+            if b[j] == b'\\' || b[j] >= 0x80 || b[j] < 0x20 {
                 return Err(());
             }
             j += 1;
@@ -796,8 +815,7 @@ fn scan_flat_object(data: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Resul
             return Err(());
         }
         i = skip_ws(b, i + 1);
-        let value = if let Some(end) = json_number_end(b, i) {
-            let v = text[i..end].parse::<f64>().map_err(|_| ())?;
+        let value = if let Some((v, end)) = json_number(b, i) {
             i = end;
             Some(v)
         } else if b[i..].starts_with(b"null") {
@@ -822,37 +840,31 @@ fn scan_flat_object(data: &[u8], mut f: impl FnMut(&[u8], Option<f64>)) -> Resul
     }
 }
 
-/// End of the JSON number starting at `i`, if one does:
-/// `-? (0 | [1-9][0-9]*) (. [0-9]+)? ([eE] [+-]? [0-9]+)?`.
-fn json_number_end(s: &[u8], mut i: usize) -> Option<usize> {
-    let digits = |s: &[u8], mut i: usize| {
-        let start = i;
-        while matches!(s.get(i), Some(b'0'..=b'9')) {
-            i += 1;
-        }
-        (i > start).then_some(i)
-    };
-    if s.get(i) == Some(&b'-') {
-        i += 1;
-    }
-    i = match s.get(i) {
-        Some(b'0') => i + 1,
-        Some(b'1'..=b'9') => digits(s, i)?,
+/// The JSON number starting at `i` and where it ends, if one does:
+/// `-? (0 | [1-9][0-9]*) (. [0-9]+)? ([eE] [+-]? [0-9]+)?`, correctly rounded.
+///
+/// One pass: `fast_float2` (Eisel–Lemire, the algorithm of `str::parse`) parses and reports
+/// the length, and only what its grammar accepts beyond JSON's is refused here (a leading
+/// `+` or `.`, `inf`/`nan`, leading zeros, a `.` without digits after it). Scanning the
+/// grammar first and then parsing cost a quarter of the reader's time.
+fn json_number(s: &[u8], i: usize) -> Option<(f64, usize)> {
+    let rest = s.get(i..)?;
+    let digits_from = usize::from(rest.first() == Some(&b'-'));
+    match rest.get(digits_from) {
+        Some(b'0') if matches!(rest.get(digits_from + 1), Some(b'0'..=b'9')) => return None,
+        Some(b'0'..=b'9') => {}
         _ => return None,
-    };
-    if s.get(i) == Some(&b'.') {
-        i = digits(s, i + 1)?;
     }
-    if matches!(s.get(i), Some(b'e' | b'E')) {
-        i += 1;
-        if matches!(s.get(i), Some(b'+' | b'-')) {
-            i += 1;
-        }
-        i = digits(s, i)?;
+    let (v, len) = fast_float2::parse_partial::<f64, _>(rest).ok()?;
+    let num = &rest[..len];
+    if let Some(dot) = num.iter().position(|&c| c == b'.')
+        && !matches!(num.get(dot + 1), Some(b'0'..=b'9'))
+    {
+        return None;
     }
-    // A number must end at a delimiter (`01`, `1.2.3` are not numbers).
-    match s.get(i) {
-        Some(b',' | b'}' | b' ' | b'\t' | b'\n' | b'\r') | None => Some(i),
+    // A number must end at a delimiter (`1e`, `1.2.3`, `1x` are not numbers).
+    match rest.get(len) {
+        Some(b',' | b'}' | b' ' | b'\t' | b'\n' | b'\r') | None => Some((v, i + len)),
         _ => None,
     }
 }
@@ -891,6 +903,16 @@ mod tests {
     }
 
     #[test]
+    fn non_ascii_keys_go_through_serde_and_invalid_utf8_is_refused() {
+        let text = "{\"t\u{e9}\":9,\"t\":1.25,\"steer\":-0.5e-1,\"accel_cmd\":0}";
+        let c = decode_json_control(text.as_bytes(), 0.0).unwrap();
+        assert_eq!((c.t, c.steer, c.accel_cmd), (1.25, -0.05, 0.0));
+        let e =
+            decode_json_control(b"{\"\xff\":1,\"steer\":0.1,\"accel_cmd\":1}", 0.0).unwrap_err();
+        assert!(e.contains("JSON"), "{e}");
+    }
+
+    #[test]
     fn missing_t_uses_log_time_and_bad_values_are_errors() {
         let c = decode_json_control(br#"{"steer":0.1,"accel_cmd":1}"#, 2.5).unwrap();
         assert_eq!(c.t, 2.5);
@@ -906,6 +928,12 @@ mod tests {
             b"{\"t\":.5}",
             b"{\"t\":1e}",
             b"{\"t\":+1}",
+            b"{\"t\":1.e5}",
+            b"{\"t\":-.5}",
+            b"{\"t\":-}",
+            b"{\"t\":-01}",
+            b"{\"t\":inf}",
+            b"{\"t\":1.5e+}",
         ] {
             // Not JSON numbers: the scanner refuses, serde_json rejects, so an error results.
             assert!(

@@ -50,6 +50,7 @@
 //! `samples` (i64), `source_file` (str), and the added `progress_m` (progress along the centre
 //! line; the track length for a complete lap).
 
+mod chunk;
 mod error;
 pub mod mcap_json;
 pub mod process;

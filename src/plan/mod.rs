@@ -199,6 +199,11 @@ pub struct PlanSummary {
     pub qp_seconds: f64,
     /// Lap time of the start trajectory (s), for time-optimal plans.
     pub start_lap_time_s: Option<f64>,
+    /// Largest constraint violation of the start trajectory (after clamping it to the
+    /// variable bounds), for time-optimal plans: how far an infeasible warm start was from
+    /// the model it is solved with.
+    #[serde(default)]
+    pub start_violation: Option<f64>,
     /// The compensation used (`none` for the nominal model).
     pub compensation: String,
     /// Largest `|d steer / dt|` of the plan (rad/s), against `limits.steer_rate_max_rad_s`
@@ -532,6 +537,7 @@ fn curvature_on_grid(
         solve_seconds: start.elapsed().as_secs_f64(),
         qp_seconds: 0.0,
         start_lap_time_s: None,
+        start_violation: None,
         compensation: "none".into(),
         max_steer_rate_rad_s: 0.0,
         max_combined_accel_m_s2: 0.0,
@@ -605,6 +611,15 @@ pub fn plan_time(
         config.slip_limit,
     );
     let w0 = problem.pack(&xs, &us);
+    let start_violation = {
+        use sqp::Nlp;
+        let clamped: Vec<f64> = w0
+            .iter()
+            .zip(problem.lower().iter().zip(problem.upper()))
+            .map(|(v, (l, u))| v.clamp(*l, *u))
+            .collect();
+        sqp::violation(&problem.values(&clamped))
+    };
     let r = sqp::solve(&problem, &w0, &config.sqp, max_steps, observer)?;
     let (x, u) = problem.unpack(&r.w);
     let (tau, _) = problem.stage_times(&r.w);
@@ -623,6 +638,7 @@ pub fn plan_time(
         solve_seconds: t0.elapsed().as_secs_f64(),
         qp_seconds: r.qp_seconds,
         start_lap_time_s: Some(start_lap),
+        start_violation: Some(start_violation),
         compensation: compensation.name(),
         max_steer_rate_rad_s: 0.0,
         max_combined_accel_m_s2: 0.0,

@@ -574,7 +574,11 @@ fn predicted_by_stage(
 }
 
 /// Runs the SQP from `w0`. `max_steps` (the `--steps` option) ends the solve after that many
-/// iterations with [`SolveStatus::StepLimit`]. `observer` sees every iteration.
+/// *accepted* steps with [`SolveStatus::StepLimit`]; iterations whose trial step the trust
+/// region rejects do not count (they only shrink the box), so `--steps 1` moves the plan
+/// unless the solve stalls or hits `max_iterations` first. Counting iterations instead made
+/// the paper's single GP update a no-op whenever the first trial was rejected, which it
+/// often is after the compensation changes. `observer` sees every iteration.
 ///
 /// By default the trust region is one l_inf box (the classical method). With
 /// [`SqpSettings::stage_trust_regions`] it is a box per stage (`Delta_k` for all variables of
@@ -616,7 +620,7 @@ pub fn solve(
     let mut stat = f64::NAN;
     let mut compl = f64::NAN;
     let mut status = SolveStatus::MaxIterations;
-    let limit = max_steps.map_or(s.max_iterations, |k| k.min(s.max_iterations));
+    let mut accepted_steps = 0usize;
     // Best point: lowest objective among nearly feasible points, else least infeasible.
     let accept_viol = 1e-4_f64.max(s.tol_feasibility);
     let mut best = (w.clone(), violation(&vals), vals.f);
@@ -629,7 +633,7 @@ pub fn solve(
     };
     let mut iterations = 0;
     let mut converged = false;
-    while iterations < limit {
+    while iterations < s.max_iterations && max_steps.is_none_or(|k| accepted_steps < k) {
         iterations += 1;
         let radius: Vec<f64> = (0..n).map(|i| delta[var_stage(i)]).collect();
         let delta_max = delta.iter().fold(0.0f64, |m, v| m.max(*v));
@@ -733,6 +737,7 @@ pub fn solve(
         };
         qp_total += qp.seconds;
         let accepted = accepted_point.is_some();
+        accepted_steps += usize::from(accepted);
         let qp = soc_qp.unwrap_or(qp);
         if let Some((wn, _)) = accepted_point {
             w = wn;
@@ -922,7 +927,7 @@ pub fn solve(
     }
     if !converged
         && status == SolveStatus::MaxIterations
-        && max_steps.is_some_and(|k| iterations >= k)
+        && max_steps.is_some_and(|k| accepted_steps >= k)
     {
         status = SolveStatus::StepLimit;
     }
@@ -1122,5 +1127,71 @@ mod tests {
         .unwrap();
         assert_eq!(r1.status, SolveStatus::StepLimit);
         assert_eq!(r1.iterations, 1);
+    }
+
+    /// `max_steps` counts accepted steps: min sqrt(1 + x^2) from x = 2 with a wide trust box.
+    /// The full Newton step `-x (1 + x^2) = -10` lands at x = -8, where f is larger, so the
+    /// first trial is rejected; the one step asked for must still be taken.
+    #[test]
+    fn a_rejected_trial_does_not_use_up_the_step_budget() {
+        struct Hump;
+        impl Nlp for Hump {
+            fn n(&self) -> usize {
+                1
+            }
+            fn m_eq(&self) -> usize {
+                0
+            }
+            fn m_in(&self) -> usize {
+                0
+            }
+            fn lower(&self) -> &[f64] {
+                &[-20.0]
+            }
+            fn upper(&self) -> &[f64] {
+                &[20.0]
+            }
+            fn values(&self, w: &[f64]) -> Values {
+                let f = (1.0 + w[0] * w[0]).sqrt();
+                Values {
+                    f,
+                    f_stage: vec![f],
+                    c_eq: vec![],
+                    c_in: vec![],
+                }
+            }
+            fn jacobians(&self, w: &[f64]) -> (Values, Jacobians) {
+                let j = Jacobians {
+                    grad: vec![w[0] / (1.0 + w[0] * w[0]).sqrt()],
+                    eq: vec![],
+                    ineq: vec![],
+                };
+                (self.values(w), j)
+            }
+            fn hessian_blocks(&self, w: &[f64], _lam: &[f64], _mu: &[f64]) -> Vec<HessianBlock> {
+                vec![HessianBlock {
+                    vars: vec![0],
+                    matrix: DMatrix::from_element(1, 1, (1.0 + w[0] * w[0]).powf(-1.5)),
+                    convex: true,
+                }]
+            }
+        }
+        let settings = SqpSettings {
+            trust_radius_init: 15.0,
+            trust_radius_max: 15.0,
+            ..SqpSettings::default()
+        };
+        let r = solve(&Hump, &[2.0], &settings, Some(1), &mut |_| {}).unwrap();
+        let accepted = r.log.iter().filter(|l| l.accepted).count();
+        assert!(
+            !r.log[0].accepted,
+            "the first trial overshoots: {:?}",
+            r.log
+        );
+        assert_eq!(accepted, 1, "{:?}", r.log);
+        assert!(r.iterations >= 2);
+        assert_eq!(r.status, SolveStatus::StepLimit);
+        // The step was taken and it descended.
+        assert!(r.w[0].abs() < 2.0 && r.objective < 5f64.sqrt(), "{:?}", r.w);
     }
 }

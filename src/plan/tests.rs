@@ -182,6 +182,73 @@ fn circle_time_optimal_runs_at_the_steady_state_limit() {
     );
 }
 
+/// An infeasible start (a warm plan whose states break the dynamics everywhere and whose
+/// line leaves the corridor) is repaired: the solve reaches the same optimum as from the
+/// curvature start, and a one-step solve from it returns a flagged point no worse than
+/// the start.
+#[test]
+fn an_infeasible_warm_start_is_repaired_or_flagged() {
+    let track = circle_track(60.0, 5.0);
+    let vehicle = VehicleParams::builtin_default();
+    let config = PlanConfig::default();
+    let cold = plan_time(
+        &track,
+        &vehicle,
+        &config,
+        Start::Curvature,
+        &ZeroCompensation,
+        None,
+        &mut quiet(),
+    )
+    .unwrap();
+    assert!(cold.summary.converged, "{:?}", cold.summary);
+    let mut bad = plan_curvature(&track, &vehicle, &config).unwrap();
+    for k in 0..bad.len() {
+        let zig = if k % 2 == 0 { 1.0 } else { -1.0 };
+        bad.vx_m_s[k] *= 1.0 + 0.3 * zig;
+        bad.vy_m_s[k] = 0.5 * zig;
+        bad.yaw_rate_rad_s[k] = 0.0;
+        bad.e_psi_rad[k] = 0.2 * zig;
+        bad.e_y_m[k] = 8.0 * zig; // the corridor is +-5 m minus the half-width
+        bad.steer_rad[k] = 0.1 * zig;
+    }
+    let repaired = plan_time(
+        &track,
+        &vehicle,
+        &config,
+        Start::Warm(&bad),
+        &ZeroCompensation,
+        None,
+        &mut quiet(),
+    )
+    .unwrap();
+    assert!(repaired.summary.converged, "{:?}", repaired.summary);
+    assert!(repaired.summary.max_constraint_violation < 1e-5);
+    // Same optimum: the circle's optimal lap is unique (1e-3 relative, the KKT tolerance's
+    // effect on the objective is far smaller).
+    let (a, b) = (repaired.lap_time_s(), cold.lap_time_s());
+    assert!((a - b).abs() < 1e-3 * b, "{a} vs {b}");
+    let one = plan_time(
+        &track,
+        &vehicle,
+        &config,
+        Start::Warm(&bad),
+        &ZeroCompensation,
+        Some(1),
+        &mut quiet(),
+    )
+    .unwrap();
+    assert!(!one.summary.converged);
+    assert_eq!(one.summary.status, SolveStatus::StepLimit);
+    let start_violation = one.summary.start_violation.expect("warm start records it");
+    assert!(
+        one.summary.max_constraint_violation < start_violation,
+        "{} vs start {start_violation}",
+        one.summary.max_constraint_violation
+    );
+    assert!(one.vx_m_s.iter().all(|v| v.is_finite() && *v > 0.0));
+}
+
 #[test]
 #[ignore = "experiment: prints the SQP log on a track given by PITWALL_PLAN_TRACK"]
 fn experiment_time_plan() {
