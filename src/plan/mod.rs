@@ -36,9 +36,10 @@
 //!
 //! **Guarantees** (see [`sqp`]): limit points are KKT points of the NLP or stationary points of
 //! the constraint violation; locally the convergence is fast where the Hessian blocks need no
-//! convexification, linear elsewhere. A solve that stops early (iteration limit, `--steps`,
-//! stalled trust region) returns the best point found with its status, its constraint violation
-//! and its KKT residual, never silently.
+//! convexification, linear elsewhere. A solve that stops early (iteration limit, stalled trust
+//! region) returns the best point found with its status, its constraint violation and its KKT
+//! residual, never silently; one stopped by `--steps` returns the point those steps reached,
+//! flagged `step_limit` with its violation.
 //!
 //! ## Compensation
 //! With a [`PlanCompensation`] the dynamics are `f + mu(z(x_hat_k, u_hat_k))`, `mu` evaluated

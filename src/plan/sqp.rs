@@ -574,9 +574,10 @@ fn predicted_by_stage(
 }
 
 /// Runs the SQP from `w0`. `max_steps` (the `--steps` option) ends the solve after that many
-/// *accepted* steps with [`SolveStatus::StepLimit`]; iterations whose trial step the trust
-/// region rejects do not count (they only shrink the box), so `--steps 1` moves the plan
-/// unless the solve stalls or hits `max_iterations` first. Counting iterations instead made
+/// *accepted* steps with [`SolveStatus::StepLimit`] and returns the last iterate (not the
+/// best point seen); iterations whose trial step the trust region rejects do not count (they
+/// only shrink the box), so `--steps 1` moves the plan unless the solve stalls or hits
+/// `max_iterations` first. Counting iterations instead made
 /// the paper's single GP update a no-op whenever the first trial was rejected, which it
 /// often is after the compensation changes. `observer` sees every iteration.
 ///
@@ -696,10 +697,22 @@ pub fn solve(
         };
         // 1e-12 relative: a predicted gain below round-off means the QP found no descent.
         let negligible = pred <= 1e-12 * (1.0 + merit.abs());
+        // With a step budget (`--steps`), a step must also be acceptable to the filter made
+        // of the current point (Fletcher & Leyffer; IPOPT's line search, whose single
+        // iteration the paper's single-step update is): it lowers the largest violation or
+        // the objective. The l1 merit alone accepted steps that spread the infeasibility
+        // (its sum fell while its maximum tripled), and a budgeted solve returns such a step
+        // as its answer.
+        let (viol_now, f_now) = (violation(&vals), vals.f);
+        let filter_ok = |v: &Values| {
+            max_steps.is_none()
+                || violation(v) <= (1.0 - 1e-5) * viol_now
+                || v.f <= f_now - 1e-5 * viol_now
+        };
         let mut accepted_point = None;
         let mut soc = false;
         let mut soc_qp: Option<QpOut> = None;
-        if !negligible && ratio >= 0.05 && tmerit.is_finite() {
+        if !negligible && ratio >= 0.05 && tmerit.is_finite() && filter_ok(&tv) {
             accepted_point = Some((trial.clone(), tv.clone()));
         } else if !negligible && tmerit.is_finite() {
             // Second-order correction (Nocedal & Wright sec. 18.5, Fletcher's SOC for
@@ -721,7 +734,7 @@ pub fn solve(
                 let tv2 = nlp.values(&trial2);
                 let tmerit2 = tv2.f + rho * l1_infeasibility(&tv2.c_eq, &tv2.c_in);
                 let ratio2 = (merit - tmerit2) / pred;
-                if tmerit2.is_finite() && ratio2 >= 0.05 {
+                if tmerit2.is_finite() && ratio2 >= 0.05 && filter_ok(&tv2) {
                     soc = true;
                     ratio = ratio2;
                     accepted_point = Some((trial2, tv2));
@@ -932,7 +945,12 @@ pub fn solve(
         status = SolveStatus::StepLimit;
     }
     // Not converged: return the best point seen (the last one unless an earlier was better).
-    if !converged && better(best.1, best.2, &(w.clone(), violation(&vals), vals.f)) {
+    // Except after `--steps`: the caller asked for that many steps from its start, and the
+    // best-point rule would hand back the start itself whenever the steps traded some
+    // feasibility for objective (they decrease the merit, not each part of it), which made the
+    // experiment's single GP update a no-op on every iteration after the first.
+    let stepped = status == SolveStatus::StepLimit;
+    if !converged && !stepped && better(best.1, best.2, &(w.clone(), violation(&vals), vals.f)) {
         w = best.0.clone();
         let (v2, j2) = nlp.jacobians(&w);
         vals = v2;

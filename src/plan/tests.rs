@@ -184,7 +184,7 @@ fn circle_time_optimal_runs_at_the_steady_state_limit() {
 
 /// An infeasible start (a warm plan whose states break the dynamics everywhere and whose
 /// line leaves the corridor) is repaired: the solve reaches the same optimum as from the
-/// curvature start, and a one-step solve from it returns a flagged point no worse than
+/// curvature start, and a one-step solve from it returns a flagged point less infeasible than
 /// the start.
 #[test]
 fn an_infeasible_warm_start_is_repaired_or_flagged() {
