@@ -135,21 +135,32 @@ fn quiet() -> impl FnMut(&IterationLog) {
     |_| {}
 }
 
+/// The nominal (uncompensated) time-optimal plan, quietly.
+fn nominal_time_plan(
+    track: &Track,
+    vehicle: &VehicleParams,
+    config: &PlanConfig,
+    start: Start<'_>,
+    steps: Option<usize>,
+) -> Plan {
+    plan_time(
+        track,
+        vehicle,
+        config,
+        start,
+        &ZeroCompensation,
+        steps,
+        &mut quiet(),
+    )
+    .unwrap()
+}
+
 #[test]
 fn circle_time_optimal_runs_at_the_steady_state_limit() {
     let track = circle_track(60.0, 5.0);
     let vehicle = VehicleParams::builtin_default();
     let config = PlanConfig::default();
-    let plan = plan_time(
-        &track,
-        &vehicle,
-        &config,
-        Start::Curvature,
-        &ZeroCompensation,
-        None,
-        &mut quiet(),
-    )
-    .unwrap();
+    let plan = nominal_time_plan(&track, &vehicle, &config, Start::Curvature, None);
     assert!(plan.summary.converged, "{:?}", plan.summary);
     let kappa = track.curvature(0.0);
     let half = 0.5 * vehicle.chassis.chassis_width_m + config.margin_m;
@@ -191,16 +202,7 @@ fn an_infeasible_warm_start_is_repaired_or_flagged() {
     let track = circle_track(60.0, 5.0);
     let vehicle = VehicleParams::builtin_default();
     let config = PlanConfig::default();
-    let cold = plan_time(
-        &track,
-        &vehicle,
-        &config,
-        Start::Curvature,
-        &ZeroCompensation,
-        None,
-        &mut quiet(),
-    )
-    .unwrap();
+    let cold = nominal_time_plan(&track, &vehicle, &config, Start::Curvature, None);
     assert!(cold.summary.converged, "{:?}", cold.summary);
     let mut bad = plan_curvature(&track, &vehicle, &config).unwrap();
     for k in 0..bad.len() {
@@ -212,32 +214,14 @@ fn an_infeasible_warm_start_is_repaired_or_flagged() {
         bad.e_y_m[k] = 8.0 * zig; // the corridor is +-5 m minus the half-width
         bad.steer_rad[k] = 0.1 * zig;
     }
-    let repaired = plan_time(
-        &track,
-        &vehicle,
-        &config,
-        Start::Warm(&bad),
-        &ZeroCompensation,
-        None,
-        &mut quiet(),
-    )
-    .unwrap();
+    let repaired = nominal_time_plan(&track, &vehicle, &config, Start::Warm(&bad), None);
     assert!(repaired.summary.converged, "{:?}", repaired.summary);
     assert!(repaired.summary.max_constraint_violation < 1e-5);
     // Same optimum: the circle's optimal lap is unique (1e-3 relative, the KKT tolerance's
     // effect on the objective is far smaller).
     let (a, b) = (repaired.lap_time_s(), cold.lap_time_s());
     assert!((a - b).abs() < 1e-3 * b, "{a} vs {b}");
-    let one = plan_time(
-        &track,
-        &vehicle,
-        &config,
-        Start::Warm(&bad),
-        &ZeroCompensation,
-        Some(1),
-        &mut quiet(),
-    )
-    .unwrap();
+    let one = nominal_time_plan(&track, &vehicle, &config, Start::Warm(&bad), Some(1));
     assert!(!one.summary.converged);
     assert_eq!(one.summary.status, SolveStatus::StepLimit);
     let start_violation = one.summary.start_violation.expect("warm start records it");
@@ -400,16 +384,7 @@ fn stadium_time_optimal_converges_integrates_and_warm_steps() {
     let vehicle = VehicleParams::builtin_default();
     let config = PlanConfig::default();
     let curv = plan_curvature(&track, &vehicle, &config).unwrap();
-    let plan = plan_time(
-        &track,
-        &vehicle,
-        &config,
-        Start::Curvature,
-        &ZeroCompensation,
-        None,
-        &mut quiet(),
-    )
-    .unwrap();
+    let plan = nominal_time_plan(&track, &vehicle, &config, Start::Curvature, None);
     assert!(plan.summary.converged, "{:?}", plan.summary);
     assert!(plan.summary.max_constraint_violation <= config.sqp.tol_feasibility);
     assert!(plan.summary.optimality_residual <= config.sqp.tol_stationarity);
@@ -431,16 +406,7 @@ fn stadium_time_optimal_converges_integrates_and_warm_steps() {
         ds_m: 2.5,
         ..config.clone()
     };
-    let fine = plan_time(
-        &track,
-        &vehicle,
-        &fine_cfg,
-        Start::Curvature,
-        &ZeroCompensation,
-        None,
-        &mut quiet(),
-    )
-    .unwrap();
+    let fine = nominal_time_plan(&track, &vehicle, &fine_cfg, Start::Curvature, None);
     assert!(fine.summary.converged, "{:?}", fine.summary);
     let err_fine = forward_integration_errors(&fine, &track, &vehicle);
     eprintln!("forward integration errors: ds 5 m {err:?}, ds 2.5 m {err_fine:?}");
