@@ -703,7 +703,13 @@ pub fn solve(
         // the objective. The l1 merit alone accepted steps that spread the infeasibility
         // (its sum fell while its maximum tripled), and a budgeted solve returns such a step
         // as its answer.
-        let (viol_now, f_now) = (violation(&vals), vals.f);
+        // Only budgeted solves pay for the extra violation pass.
+        let viol_now = if max_steps.is_some() {
+            violation(&vals)
+        } else {
+            0.0
+        };
+        let f_now = vals.f;
         let filter_ok = |v: &Values| {
             max_steps.is_none()
                 || violation(v) <= (1.0 - 1e-5) * viol_now
