@@ -1,5 +1,5 @@
 //! Helpers shared by the CLI tests: run the `pitwall` binary, read its JSON, find `../shared`.
-// Each test binary uses a different subset of these.
+// Each test module uses a different subset of these.
 #![allow(dead_code)]
 
 use std::path::{Path, PathBuf};

@@ -9,8 +9,7 @@ use pitwall::plan::{PlanConfig, io as plan_io, plan_curvature};
 use pitwall::track::Track;
 use pitwall::vehicle::VehicleParams;
 
-mod common;
-use common::*;
+use crate::common::*;
 
 /// A curvature-optimal plan of the built-in circuit at 60 % of the grip, written with the
 /// library. (Workaround: `pitwall plan --mode curvature` writes `optimality_residual = NaN`,

@@ -11,8 +11,7 @@ use pitwall::track::Track;
 use pitwall::vehicle::{Model, ModelParams, VehicleParams};
 use polars::prelude::*;
 
-mod common;
-use common::*;
+use crate::common::*;
 
 /// The true vehicle of the synthetic tests: built-in, every effect off.
 fn truth() -> VehicleParams {

@@ -4,8 +4,7 @@
 
 use pitwall::log::{ReadOptions, read_log};
 
-mod common;
-use common::*;
+use crate::common::*;
 
 #[test]
 fn defaults_drive_one_lap_of_the_builtin_track_and_write_mcap() {

@@ -12,8 +12,7 @@ use std::sync::OnceLock;
 use pitwall::track::Track;
 use pitwall::vehicle::VehicleParams;
 
-mod common;
-use common::*;
+use crate::common::*;
 
 /// A directory kept for the whole test binary: the tracks and the nominal vehicle.
 struct Fixture {
@@ -444,7 +443,7 @@ fn iac_log_runs_and_writes_a_report() {
         "--allow-partial",
         "--json",
     ]));
-    // Mass and geometry from ../shared/realdata/README.md (as in tests/resid_cli.rs).
+    // Mass and geometry from ../shared/realdata/README.md (as in tests/cli/resid.rs).
     let mut v = nominal();
     v.name = "Dallara AV-21 (IAC)".into();
     v.chassis.mass_kg = 790.0;

@@ -12,8 +12,7 @@ use pitwall::log::{
 use pitwall::track::Track;
 use proptest::prelude::*;
 
-mod common;
-use common::*;
+use crate::common::*;
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
