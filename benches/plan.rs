@@ -2,6 +2,13 @@
 //! shared tracks, next to TUM's global race-trajectory optimiser
 //! (`../shared/bench/planner/README.md`), and the warm-started single update step on Tokyo.
 //!
+//! The curvature line gets two lap times: its quasi-steady speed profile (what
+//! `plan --mode curvature` writes; not drivable by the model, whose yaw and lateral dynamics
+//! need distance to build up slip) and the same line re-timed under the model's dynamics
+//! ([`plan::plan_curvature_drivable`]). The time-optimal lap is checked against both; only
+//! the second compares two laps of the same model (TUM's own figures show the same gap:
+//! its minimum-time lap on Monza is slower than its quasi-steady minimum-curvature lap).
+//!
 //! `cargo bench --bench plan` (release). `PITWALL_BENCH_TRACKS=Tokyo,Monza` picks a subset
 //! (file stems, comma separated); `PITWALL_BENCH_DS` sets the grid spacing (default 5 m);
 //! `PITWALL_BENCH_WARM_FULL=1` also solves the warm start to convergence;
@@ -37,6 +44,9 @@ struct Row {
     stages: usize,
     curv_lap: f64,
     curv_s: f64,
+    drivable_lap: f64,
+    drivable_ok: bool,
+    drivable_s: f64,
     time_lap: f64,
     time_s: f64,
     iterations: usize,
@@ -114,12 +124,27 @@ fn main() {
             }
         };
         let time_s = t1.elapsed().as_secs_f64();
+        // The curvature line re-timed under the model's dynamics: the lap the time-optimal
+        // plan must beat (the quasi-steady profile is not drivable by the model).
+        let t2 = Instant::now();
+        let drivable = match plan::plan_curvature_drivable(&track, &vehicle, &config, &mut quiet) {
+            Ok(p) => p,
+            Err(e) => {
+                eprintln!("{name}: drivable curvature plan failed: {e}");
+                continue;
+            }
+        };
+        let drivable_s = t2.elapsed().as_secs_f64();
         let s = &time.summary;
         eprintln!(
-            "{name}: {} stages, curvature {:.3} s in {:.2} s; time {:.3} s in {:.2} s ({} it, {:?}, viol {:.1e}, KKT {:.1e}, QP {:.2} s)",
+            "{name}: {} stages, curvature {:.3} s (quasi-steady) in {:.2} s, {:.3} s drivable ({:?}, start violation {:.2}) in {:.2} s; time {:.3} s in {:.2} s ({} it, {:?}, viol {:.1e}, KKT {:.1e}, QP {:.2} s)",
             s.stages,
             curv.lap_time_s(),
             curv_s,
+            drivable.lap_time_s(),
+            drivable.summary.status,
+            drivable.summary.start_violation.unwrap_or(f64::NAN),
+            drivable_s,
             time.lap_time_s(),
             time_s,
             s.iterations,
@@ -133,6 +158,9 @@ fn main() {
             stages: s.stages,
             curv_lap: curv.lap_time_s(),
             curv_s,
+            drivable_lap: drivable.lap_time_s(),
+            drivable_ok: drivable.summary.converged,
+            drivable_s,
             time_lap: time.lap_time_s(),
             time_s,
             iterations: s.iterations,
@@ -147,9 +175,9 @@ fn main() {
 
     println!("\n## Planner (pitwall, Audi TT Cup, ds = {ds} m) vs TUM GRTO\n");
     println!(
-        "| track | stages | curvature lap [s] | curvature solve [s] | time-optimal lap [s] | time-optimal solve [s] | SQP it | status | max viol | KKT | time <= curv | TUM min-curv lap / wall [s] | TUM min-time lap / wall [s] |"
+        "| track | stages | curvature lap, quasi-steady [s] | curvature solve [s] | curvature lap, drivable [s] | drivable solve [s] | time-optimal lap [s] | time-optimal solve [s] | SQP it | status | max viol | KKT | time <= drivable curv | time <= quasi-steady curv | TUM min-curv lap / wall [s] | TUM min-time lap / wall [s] |"
     );
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for r in &rows {
         let tum = TUM.iter().find(|t| r.track.starts_with(t.0));
         let (tc, tt) = match tum {
@@ -164,17 +192,29 @@ fn main() {
             None => ("-".into(), "-".into()),
         };
         println!(
-            "| {} | {} | {:.3} | {:.2} | {:.3} | {:.2} | {} | {} | {:.1e} | {:.1e} | {} | {} | {} |",
+            "| {} | {} | {:.3} | {:.2} | {:.3}{} | {:.2} | {:.3} | {:.2} | {} | {} | {:.1e} | {:.1e} | {} | {} | {} | {} |",
             r.track,
             r.stages,
             r.curv_lap,
             r.curv_s,
+            r.drivable_lap,
+            if r.drivable_ok {
+                ""
+            } else {
+                " (not converged)"
+            },
+            r.drivable_s,
             r.time_lap,
             r.time_s,
             r.iterations,
             r.status,
             r.violation,
             r.kkt,
+            if r.time_lap <= r.drivable_lap {
+                "yes"
+            } else {
+                "NO"
+            },
             if r.time_lap <= r.curv_lap {
                 "yes"
             } else {

@@ -49,6 +49,11 @@ pub struct Args {
     /// Drop the combined-acceleration circle (the nominal model alone limits the plan).
     #[arg(long)]
     pub no_friction_circle: bool,
+    /// Curvature mode: re-time the line under the planning model's dynamics (the time-optimal
+    /// NLP with the line held to +-1 cm), so that the lap time is one the model can drive;
+    /// the quasi-steady profile's lap time is then `start_lap_time_s`.
+    #[arg(long)]
+    pub drivable: bool,
     /// Most SQP iterations.
     #[arg(long, default_value_t = 150)]
     pub max_iter: usize,
@@ -74,6 +79,9 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         if args.warm.is_some() || args.steps.is_some() {
             bail!("--warm and --steps apply to the time-optimal solve: use them with --mode time");
         }
+    }
+    if args.drivable && args.mode != PlanMode::Curvature {
+        bail!("--drivable re-times the curvature-optimal line: use it with --mode curvature");
     }
     if args.steps == Some(0) {
         bail!("--steps 0 would take no step: pass at least 1, or omit it to solve to convergence");
@@ -104,6 +112,16 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     };
 
     let result = match args.mode {
+        PlanMode::Curvature if args.drivable => {
+            let bar = super::progress_bar(args.max_iter as u64, "sqp");
+            let mut observe = |l: &plan::IterationLog| {
+                bar.set_position(l.iteration as u64);
+                bar.set_message(format!("T {:.3} s viol {:.1e}", l.objective, l.violation));
+            };
+            let r = plan::plan_curvature_drivable(&track, &vehicle, &config, &mut observe);
+            bar.finish_and_clear();
+            r?
+        }
         PlanMode::Curvature => plan::plan_curvature(&track, &vehicle, &config)?,
         PlanMode::Time => {
             // With --steps the bar counts accepted steps (rejected trials do not count).
@@ -150,6 +168,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         .with_inputs(&inputs)
         .with_config(&serde_json::json!({
             "mode": args.mode,
+            "drivable": args.drivable,
             "steps": args.steps,
             "plan": config,
         }));
@@ -166,6 +185,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
             "lap_time_s": s.lap_time_s,
             "start_lap_time_s": s.start_lap_time_s,
             "start_violation": s.start_violation,
+            "pinned_path_m": s.pinned_path_m,
             "solve_seconds": s.solve_seconds,
             "converged": s.converged,
             "status": s.status,

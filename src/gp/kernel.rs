@@ -395,11 +395,11 @@ multiversion! {
 }
 multiversion! {
     /// `sum_j k(a, x_{start+j}) v[j]` for `j < v.len()`.
-    pub(crate) fn kernel_dot(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, v: &[f64]) -> f64 = kernel_dot_impl
+    fn kernel_dot_auto(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, v: &[f64]) -> f64 = kernel_dot_impl
 }
 multiversion! {
     /// `sum_j k_j v[j]`, and `y[j] += vi k_j`, with `k_j = k(a, x_{start+j})`.
-    pub(crate) fn kernel_dot_axpy(
+    fn kernel_dot_axpy_auto(
         a: &[f64; MAX_DIM],
         pts: &Points,
         start: usize,
@@ -412,6 +412,192 @@ multiversion! {
 multiversion! {
     /// Dot product.
     pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 = dot_impl
+}
+
+/// `sum_j k(a, x_{start+j}) v[j]` for `j < v.len()`.
+pub(crate) fn kernel_dot(
+    a: &[f64; MAX_DIM],
+    pts: &Points,
+    start: usize,
+    sf2: f64,
+    v: &[f64],
+) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(s) = avx512::kernel_dot(a, pts, start, sf2, v, None) {
+        return s;
+    }
+    kernel_dot_auto(a, pts, start, sf2, v)
+}
+
+/// `sum_j k_j v[j]`, and `y[j] += vi k_j`, with `k_j = k(a, x_{start+j})`.
+pub(crate) fn kernel_dot_axpy(
+    a: &[f64; MAX_DIM],
+    pts: &Points,
+    start: usize,
+    sf2: f64,
+    v: &[f64],
+    vi: f64,
+    y: &mut [f64],
+) -> f64 {
+    assert_eq!(v.len(), y.len());
+    #[cfg(target_arch = "x86_64")]
+    if let Some(s) = avx512::kernel_dot(a, pts, start, sf2, v, Some((vi, &mut *y))) {
+        return s;
+    }
+    kernel_dot_axpy_auto(a, pts, start, sf2, v, vi, y)
+}
+
+/// The kernel-weighted sums with AVX-512 intrinsics, for up to 8 features (the GP's usual 3).
+///
+/// Why by hand: in the auto-vectorised loops above, the kernel values pass through a stack
+/// buffer, and LLVM vectorises the reduction that follows only two lanes wide (it keeps the
+/// pairing of the eight scalar accumulators); the loop tails run scalar `exp`. Here eight
+/// kernel values are computed in one register from the feature columns and folded into the
+/// accumulator at once, with masked loads for the tail. The `exp` is that of
+/// [`exp_neg_impl`] with FMA; `sf2` multiplies the sum once instead of every term, so the
+/// result differs from the generic loops' by round-off only.
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use core::arch::x86_64::*;
+
+    use super::{EXP_MIN_ARG, LN2_HI, LN2_LO, LOG2E, MAX_DIM, Points, ROUND_MAGIC};
+
+    /// `exp(x)` lane-wise for `x <= 0`, the operations of [`super::exp_neg_impl`] (FMA).
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq,fma")]
+    fn exp_neg(x: __m512d) -> __m512d {
+        let set = _mm512_set1_pd;
+        let xc = _mm512_max_pd(x, set(EXP_MIN_ARG));
+        let t = _mm512_fmadd_pd(xc, set(LOG2E), set(ROUND_MAGIC));
+        let k = _mm512_sub_pd(t, set(ROUND_MAGIC));
+        // fma(k, -c, x) of the scalar code is fnmadd(k, c, x) = x - k c, one rounding.
+        let r = _mm512_fnmadd_pd(k, set(LN2_HI), xc);
+        let r = _mm512_fnmadd_pd(k, set(LN2_LO), r);
+        let mut p = set(1.0 / 479_001_600.0);
+        for c in [
+            1.0 / 39_916_800.0,
+            1.0 / 3_628_800.0,
+            1.0 / 362_880.0,
+            1.0 / 40_320.0,
+            1.0 / 5_040.0,
+            1.0 / 720.0,
+            1.0 / 120.0,
+            1.0 / 24.0,
+            1.0 / 6.0,
+            0.5,
+            1.0,
+            1.0,
+        ] {
+            p = _mm512_fmadd_pd(p, r, set(c));
+        }
+        let bits = _mm512_slli_epi64::<52>(_mm512_add_epi64(
+            _mm512_castpd_si512(t),
+            _mm512_set1_epi64(1023),
+        ));
+        let v = _mm512_mul_pd(p, _mm512_castsi512_pd(bits));
+        let under = _mm512_cmp_pd_mask::<_CMP_LT_OQ>(x, set(EXP_MIN_ARG));
+        _mm512_mask_blend_pd(under, v, _mm512_setzero_pd())
+    }
+
+    /// `sum_j k_j v[j]` (and `y[j] += vi k_j`) over `j < v.len()`, for `D` features.
+    #[inline]
+    #[target_feature(enable = "avx512f,avx512dq,fma")]
+    fn dot_d<const D: usize>(
+        a: &[f64; MAX_DIM],
+        cols: [&[f64]; D],
+        sf2: f64,
+        v: &[f64],
+        mut axpy: Option<(f64, &mut [f64])>,
+    ) -> f64 {
+        let n = v.len();
+        assert!(cols.iter().all(|c| c.len() == n));
+        if let Some((_, y)) = &axpy {
+            assert_eq!(y.len(), n);
+        }
+        let av: [__m512d; D] = std::array::from_fn(|d| _mm512_set1_pd(a[d]));
+        let half = _mm512_set1_pd(-0.5);
+        // exp(-r^2/2) of the eight points j.. under `mask` (masked-off lanes read nothing).
+        let block = |j: usize, mask: __mmask8| -> __m512d {
+            let mut r2 = _mm512_setzero_pd();
+            for d in 0..D {
+                // SAFETY: lanes masked to j + l < n = cols[d].len().
+                let c = unsafe { _mm512_maskz_loadu_pd(mask, cols[d].as_ptr().add(j)) };
+                let t = _mm512_sub_pd(c, av[d]);
+                r2 = _mm512_fmadd_pd(t, t, r2);
+            }
+            exp_neg(_mm512_mul_pd(r2, half))
+        };
+        // sf2 is applied once to the sum (and to vi), not per kernel value.
+        let vi_sf2 = axpy.as_ref().map(|(vi, _)| _mm512_set1_pd(vi * sf2));
+        let mut step = |j: usize, mask: __mmask8, acc: &mut __m512d| {
+            let e = block(j, mask);
+            // SAFETY: as above, v.len() = n. Masked-off lanes of vv are 0 and e is finite
+            // there, so they add 0.
+            let vv = unsafe { _mm512_maskz_loadu_pd(mask, v.as_ptr().add(j)) };
+            *acc = _mm512_fmadd_pd(e, vv, *acc);
+            if let (Some((_, y)), Some(w)) = (axpy.as_mut(), vi_sf2) {
+                // SAFETY: y.len() = n (asserted), lanes masked to j + l < n.
+                unsafe {
+                    let p = y.as_mut_ptr().add(j);
+                    let yv = _mm512_maskz_loadu_pd(mask, p);
+                    _mm512_mask_storeu_pd(p, mask, _mm512_fmadd_pd(w, e, yv));
+                }
+            }
+        };
+        // Two blocks per iteration with their own accumulators: two independent `exp`
+        // chains in flight.
+        let (mut acc0, mut acc1) = (_mm512_setzero_pd(), _mm512_setzero_pd());
+        let mut j = 0;
+        while j + 16 <= n {
+            step(j, 0xff, &mut acc0);
+            step(j + 8, 0xff, &mut acc1);
+            j += 16;
+        }
+        while j < n {
+            let mask: __mmask8 = if n - j >= 8 {
+                0xff
+            } else {
+                (1u8 << (n - j)) - 1
+            };
+            step(j, mask, &mut acc0);
+            j += 8;
+        }
+        sf2 * _mm512_reduce_add_pd(_mm512_add_pd(acc0, acc1))
+    }
+
+    /// The sum for `pts.dim() <= 8` on a CPU with AVX-512F/DQ and FMA; `None` otherwise (the
+    /// caller then uses the generic loops).
+    pub(super) fn kernel_dot(
+        a: &[f64; MAX_DIM],
+        pts: &Points,
+        start: usize,
+        sf2: f64,
+        v: &[f64],
+        axpy: Option<(f64, &mut [f64])>,
+    ) -> Option<f64> {
+        if super::simd_level() != super::SimdLevel::Avx512 {
+            return None;
+        }
+        let n = v.len();
+        macro_rules! go {
+            ($d:literal) => {{
+                let cols: [&[f64]; $d] = std::array::from_fn(|d| &pts.cols[d][start..start + n]);
+                // SAFETY: `simd_level` checked at run time that the CPU has these features.
+                Some(unsafe { dot_d::<$d>(a, cols, sf2, v, axpy) })
+            }};
+        }
+        match pts.dim() {
+            1 => go!(1),
+            2 => go!(2),
+            3 => go!(3),
+            4 => go!(4),
+            5 => go!(5),
+            6 => go!(6),
+            7 => go!(7),
+            8 => go!(8),
+            _ => None,
+        }
+    }
 }
 
 /// `exp(x)` for one `x <= 0` with the same arithmetic as the vectorised loops.
@@ -518,6 +704,21 @@ mod tests {
         assert_eq!(got, got2);
         for (yj, k) in y.iter().zip(&direct[start..]) {
             assert!((yj - (1.0 + 2.0 * k)).abs() < 1e-14);
+        }
+        // The generic loops (CPUs without AVX-512, more than 8 features) agree with the
+        // dispatched ones to round-off, on lengths that exercise every tail.
+        for len in [1, 7, 8, 9, 15, 16, 17, 300] {
+            let (vs, ys) = (&v[..len], &mut vec![1.0; len]);
+            let fast = kernel_dot(&a, &pts, start, sf2, vs);
+            let auto = kernel_dot_auto(&a, &pts, start, sf2, vs);
+            assert!((fast - auto).abs() < 1e-13, "len {len}: {fast} vs {auto}");
+            let fast2 = kernel_dot_axpy(&a, &pts, start, sf2, vs, 0.5, ys);
+            let mut y_auto = vec![1.0; len];
+            kernel_dot_axpy_auto(&a, &pts, start, sf2, vs, 0.5, &mut y_auto);
+            assert_eq!(fast, fast2);
+            for (p, q) in ys.iter().zip(&y_auto) {
+                assert!((p - q).abs() < 1e-15, "len {len}: {p} vs {q}");
+            }
         }
         let b: Vec<f64> = (0..37).map(|i| i as f64).collect();
         assert_eq!(dot(&b, &b), (0..37).map(|i| (i * i) as f64).sum::<f64>());

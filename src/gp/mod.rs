@@ -1011,10 +1011,6 @@ mod tests {
         }
     }
 
-    pub(super) fn three_d_data_pub(n: usize, seed: u64) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
-        three_d_data(n, seed)
-    }
-
     fn three_d_data(n: usize, seed: u64) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let x: Vec<Vec<f64>> = (0..3)
@@ -1359,77 +1355,5 @@ mod tests {
         let e = GpModel::condition(&x, &y, &names, &h, &dense).unwrap_err();
         assert!(matches!(e, GpError::TooLargeForDense { n: 20, .. }), "{e}");
         assert!(e.to_string().contains("--solver cg"), "{e}");
-    }
-}
-#[cfg(test)]
-mod scratch_experiment {
-    use super::*;
-    #[test]
-    #[ignore]
-    fn variance_error_vs_settings() {
-        let (x, y) = super::tests::three_d_data_pub(5000, 3);
-        let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
-        let h = [
-            Hyperparameters {
-                length_scales: vec![0.8, 1.5, 3.0],
-                signal_std: 1.0,
-                noise_std: 0.1,
-            },
-            Hyperparameters {
-                length_scales: vec![1.5, 4.0, 1.5],
-                signal_std: 0.8,
-                noise_std: 0.05,
-            },
-        ];
-        let dense_cfg = GpConfig {
-            solver: Solver::Cholesky,
-            keep_dense_factor: true,
-            ..GpConfig::default()
-        };
-        let (dense, _) = GpModel::condition(&x, &y, &names, &h, &dense_cfg).unwrap();
-        let (xt, _) = super::tests::three_d_data_pub(400, 4);
-        let rows: Vec<f64> = (0..400)
-            .flat_map(|i| (0..3).map(move |d| (d, i)))
-            .map(|(d, i)| xt[d][i])
-            .collect();
-        let v_exact = dense.predict_exact_variance(&rows).unwrap();
-        for (pool, tol, maxr) in [
-            (4096, 1e-8, 512),
-            (8192, 1e-8, 512),
-            (8192, 1e-9, 1024),
-            (8192, 1e-10, 1024),
-            (4096, 1e-7, 512),
-            (8192, 1e-7, 512),
-            (8192, 1e-6, 512),
-        ] {
-            let cfg = GpConfig {
-                solver: Solver::Cholesky,
-                pivot_pool: pool,
-                lowrank_tol_rel: tol,
-                lowrank_max_rank: maxr,
-                ..GpConfig::default()
-            };
-            let (m, rep) = GpModel::condition(&x, &y, &names, &h, &cfg).unwrap();
-            let mut mean = vec![0.0; 800];
-            let mut v = vec![0.0; 800];
-            m.predictor(400).predict_into(&rows, &mut mean, &mut v);
-            for o in 0..2 {
-                let rel = (0..400)
-                    .map(|i| (v[i * 2 + o] - v_exact[i * 2 + o]).abs() / v_exact[i * 2 + o])
-                    .fold(0.0, f64::max);
-                let reln = (0..400)
-                    .map(|i| {
-                        (v[i * 2 + o] - v_exact[i * 2 + o]).abs()
-                            / (v_exact[i * 2 + o] + m.noise_variances()[o])
-                    })
-                    .fold(0.0, f64::max);
-                eprintln!(
-                    "pool {pool} tol {tol:e} o{o}: rank {} resid {:.1e} rows {} rel {rel:.2e} rel_pred {reln:.2e}",
-                    rep.outputs[o].posterior.rank,
-                    rep.outputs[o].posterior.lowrank_residual_rel,
-                    rep.outputs[o].posterior.variance_rows
-                );
-            }
-        }
     }
 }

@@ -81,6 +81,7 @@ fn recorded_plan(track: &Track, vehicle: &VehicleParams) -> crate::plan::Plan {
             qp_seconds: 0.0,
             start_lap_time_s: None,
             start_violation: None,
+            pinned_path_m: None,
             compensation: "none".into(),
             max_steer_rate_rad_s: 0.0,
             max_combined_accel_m_s2: 0.0,

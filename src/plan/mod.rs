@@ -205,6 +205,10 @@ pub struct PlanSummary {
     /// the model it is solved with.
     #[serde(default)]
     pub start_violation: Option<f64>,
+    /// For a drivable curvature plan ([`plan_curvature_drivable`]): the half-width (m) of the
+    /// corridor its line was held in while the NLP re-timed it.
+    #[serde(default)]
+    pub pinned_path_m: Option<f64>,
     /// The compensation used (`none` for the nominal model).
     pub compensation: String,
     /// Largest `|d steer / dt|` of the plan (rad/s), against `limits.steer_rate_max_rad_s`
@@ -539,6 +543,7 @@ fn curvature_on_grid(
         qp_seconds: 0.0,
         start_lap_time_s: None,
         start_violation: None,
+        pinned_path_m: None,
         compensation: "none".into(),
         max_steer_rate_rad_s: 0.0,
         max_combined_accel_m_s2: 0.0,
@@ -565,6 +570,61 @@ pub fn plan_time(
     start: Start<'_>,
     compensation: &dyn PlanCompensation,
     max_steps: Option<usize>,
+    observer: &mut dyn FnMut(&IterationLog),
+) -> Result<Plan, PlanError> {
+    solve_time(
+        track,
+        vehicle,
+        config,
+        start,
+        compensation,
+        max_steps,
+        None,
+        observer,
+    )
+}
+
+/// Half-width (m) of the corridor [`plan_curvature_drivable`] leaves around the line.
+pub const PIN_PATH_M: f64 = 0.01;
+
+/// The curvature-optimal line re-timed under the planning model's dynamics: the time-optimal
+/// NLP started from [`plan_curvature`] with `e_y` pinned to within [`PIN_PATH_M`] of its line.
+///
+/// Why: the curvature plan's quasi-steady speed profile assumes the car is in steady
+/// cornering at every point; the model's yaw and lateral dynamics need distance to build up
+/// slip, so that profile violates the dynamics (on Tokyo by 0.65 scaled units) and its lap
+/// time is not one the model can drive. This plan's lap time is, so it is the figure the
+/// time-optimal lap (which may also move the line) is compared with. The quasi-steady lap
+/// time is kept as `start_lap_time_s`.
+pub fn plan_curvature_drivable(
+    track: &Track,
+    vehicle: &VehicleParams,
+    config: &PlanConfig,
+    observer: &mut dyn FnMut(&IterationLog),
+) -> Result<Plan, PlanError> {
+    let mut p = solve_time(
+        track,
+        vehicle,
+        config,
+        Start::Curvature,
+        &ZeroCompensation,
+        None,
+        Some(PIN_PATH_M),
+        observer,
+    )?;
+    p.summary.mode = PlanMode::Curvature;
+    Ok(p)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn solve_time(
+    track: &Track,
+    vehicle: &VehicleParams,
+    config: &PlanConfig,
+    start: Start<'_>,
+    compensation: &dyn PlanCompensation,
+    max_steps: Option<usize>,
+    pin_m: Option<f64>,
     observer: &mut dyn FnMut(&IterationLog),
 ) -> Result<Plan, PlanError> {
     let t0 = std::time::Instant::now();
@@ -602,6 +662,17 @@ pub fn plan_time(
         })
         .collect();
     let comp = compensation.offsets(&stages)?;
+    let mut grid = grid;
+    if let Some(w) = pin_m {
+        // Only the timing of the start's line is free: a corridor of +-w around it (inside
+        // the track's own corridor, which the start already respects).
+        for (k, x) in xs.iter().enumerate() {
+            let lo = (x[4] - w).max(grid.ey_lo_m[k]);
+            let hi = (x[4] + w).min(grid.ey_hi_m[k]);
+            grid.ey_lo_m[k] = lo.min(hi);
+            grid.ey_hi_m[k] = hi.max(lo);
+        }
+    }
     let start_tau: Vec<f64> = (0..n).map(|k| tau_of(grid.kappa[k], &xs[k])).collect();
     let start_lap = grid.h_m * start_tau.iter().sum::<f64>();
     let problem = TimeProblem::new(
@@ -640,6 +711,7 @@ pub fn plan_time(
         qp_seconds: r.qp_seconds,
         start_lap_time_s: Some(start_lap),
         start_violation: Some(start_violation),
+        pinned_path_m: pin_m,
         compensation: compensation.name(),
         max_steer_rate_rad_s: 0.0,
         max_combined_accel_m_s2: 0.0,

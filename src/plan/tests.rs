@@ -6,12 +6,6 @@ use super::*;
 use crate::track::{RawTrack, TrackConfig};
 use crate::vehicle::G_M_S2;
 
-fn shared_track(name: &str) -> std::path::PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/tracks")
-        .join(name)
-}
-
 /// A counter-clockwise circle of radius `r` with `w` metres each side of the centre line.
 pub(super) fn circle_track(r: f64, w: f64) -> Track {
     let n = 400;
@@ -233,103 +227,6 @@ fn an_infeasible_warm_start_is_repaired_or_flagged() {
     assert!(one.vx_m_s.iter().all(|v| v.is_finite() && *v > 0.0));
 }
 
-#[test]
-#[ignore = "experiment: prints the SQP log on a track given by PITWALL_PLAN_TRACK"]
-fn experiment_time_plan() {
-    let track = match std::env::var("PITWALL_PLAN_TRACK") {
-        Ok(n) if n == "circle" => circle_track(50.0, 5.0),
-        Ok(n) if n == "stadium" => stadium_track(200.0, 40.0, 5.0),
-        Ok(n) => Track::from_csv(&shared_track(&n)).unwrap(),
-        Err(_) => Track::builtin_default(),
-    };
-    let vehicle = VehicleParams::builtin_default();
-    let mut config = PlanConfig::default();
-    let env = |k: &str| std::env::var(k).ok();
-    if let Some(v) = env("PITWALL_PLAN_DS") {
-        config.ds_m = v.parse().unwrap();
-    }
-    if let Some(v) = env("PITWALL_PLAN_MAXIT") {
-        config.sqp.max_iterations = v.parse().unwrap();
-    }
-    if env("PITWALL_PLAN_MIRROR").is_some() {
-        config.sqp.convexification = sqp::Convexification::Mirror;
-    }
-    if let Some(v) = env("PITWALL_PLAN_RATE") {
-        config.rate_weight[0] = v.parse().unwrap();
-    }
-    if env("PITWALL_PLAN_NOSLIP").is_some() {
-        config.slip_limit = None;
-    }
-    let c = plan_curvature(&track, &vehicle, &config).unwrap();
-    eprintln!(
-        "curvature: {:.3} s, {} stages, {} QPs, {:.2} s",
-        c.summary.lap_time_s,
-        c.len(),
-        c.summary.iterations,
-        c.summary.solve_seconds
-    );
-    let mut obs = |l: &IterationLog| {
-        eprintln!(
-            "{:3} f {:.4} viol {:.2e} stat {:.2e} compl {:.2e} D {:.2e} rho {:.2e} ratio {:.3} step {:.2e} acc {} soc {} qp {} {:.2}s",
-            l.iteration,
-            l.objective,
-            l.violation,
-            l.stationarity,
-            l.complementarity,
-            l.trust_radius,
-            l.penalty,
-            l.ratio,
-            l.step,
-            l.accepted,
-            l.soc,
-            l.qp_iterations,
-            l.qp_seconds
-        )
-    };
-    let t = plan_time(
-        &track,
-        &vehicle,
-        &config,
-        Start::Curvature,
-        &ZeroCompensation,
-        None,
-        &mut obs,
-    )
-    .unwrap();
-    // The experiment's call: one warm step with a changed (synthetic) compensation.
-    let comp = compensation::FnCompensation {
-        f: |p: &StagePoint| [-0.05 * p.x[0] * p.x[2], 0.2 * p.x[2]],
-        label: "synthetic".into(),
-    };
-    let w = plan_time(
-        &track,
-        &vehicle,
-        &config,
-        Start::Warm(&t),
-        &comp,
-        Some(1),
-        &mut quiet(),
-    )
-    .unwrap();
-    eprintln!(
-        "warm single step: {:.2} s, {:?}, lap {:.3} s, viol {:.2e}",
-        w.summary.solve_seconds,
-        w.summary.status,
-        w.lap_time_s(),
-        w.summary.max_constraint_violation
-    );
-    eprintln!(
-        "time: {:.3} s, {:?}, {} it, viol {:.2e}, opt {:.2e}, {:.2} s (qp {:.2} s)",
-        t.summary.lap_time_s,
-        t.summary.status,
-        t.summary.iterations,
-        t.summary.max_constraint_violation,
-        t.summary.optimality_residual,
-        t.summary.solve_seconds,
-        t.summary.qp_seconds
-    );
-}
-
 /// Largest error per state `[vx, vy, yaw_rate, e_psi, e_y]` (physical units) of the plan's
 /// stages against an independent integration of the nominal model: from each stage's state,
 /// RK4 in `s` (20 substeps per stage, on the full vehicle model with the power clamp and the
@@ -523,4 +420,35 @@ fn zero_gp_compensation_gives_the_nominal_plan() {
     assert_eq!(nominal.vx_m_s, with_gp.vx_m_s);
     assert_eq!(nominal.steer_rad, with_gp.steer_rad);
     assert_eq!(with_gp.summary.compensation, "gp:zero.gp");
+}
+
+/// The curvature line re-timed under the model: same line (within the pin), a lap the model
+/// drives (dynamics satisfied), and the time-optimal plan, whose feasible set contains this
+/// plan's, is at least as fast.
+#[test]
+fn drivable_curvature_plan_keeps_the_line_and_the_time_optimal_lap_beats_it() {
+    let track = stadium_track(200.0, 40.0, 5.0);
+    let vehicle = VehicleParams::builtin_default();
+    let config = PlanConfig::default();
+    let curv = plan_curvature(&track, &vehicle, &config).unwrap();
+    let drivable = plan_curvature_drivable(&track, &vehicle, &config, &mut quiet()).unwrap();
+    let s = &drivable.summary;
+    assert!(s.converged, "{s:?}");
+    assert_eq!(s.mode, PlanMode::Curvature);
+    assert_eq!(s.pinned_path_m, Some(PIN_PATH_M));
+    assert!(s.max_constraint_violation <= config.sqp.tol_feasibility);
+    // The start is the quasi-steady plan on the same grid.
+    assert_eq!(drivable.len(), curv.len());
+    assert!((s.start_lap_time_s.unwrap() - curv.lap_time_s()).abs() < 1e-9);
+    for (k, (a, b)) in drivable.e_y_m.iter().zip(&curv.e_y_m).enumerate() {
+        // The pin plus the solver's bound tolerance (interior point: 1e-8 scaled).
+        assert!((a - b).abs() <= PIN_PATH_M + 1e-6, "stage {k}: {a} vs {b}");
+    }
+    let time = nominal_time_plan(&track, &vehicle, &config, Start::Curvature, None);
+    assert!(
+        time.lap_time_s() <= drivable.lap_time_s(),
+        "time-optimal {} s slower than the drivable curvature lap {} s",
+        time.lap_time_s(),
+        drivable.lap_time_s()
+    );
 }

@@ -235,3 +235,53 @@ fn iteration_limit_is_flagged_and_the_best_point_written() {
     assert!(plan.vx_m_s.iter().all(|v| v.is_finite() && *v > 0.0));
     assert!(String::from_utf8_lossy(&o.stderr).contains("did not converge"));
 }
+
+/// `--mode curvature --drivable`: the same line re-timed under the model, reported with the
+/// quasi-steady lap time beside it and the pin; with `--mode time` it is a clear error.
+#[test]
+fn drivable_curvature_plan_reports_both_lap_times() {
+    let dir = tempfile::tempdir().unwrap();
+    let track = write_circle(dir.path(), "ring.csv", 60.0, 5.0);
+    let out = dir.path().join("drivable.parquet");
+    let o = pitwall(&[
+        "plan",
+        "--track",
+        track.to_str().unwrap(),
+        "--mode",
+        "curvature",
+        "--drivable",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", show(&o));
+    let j = json(&o);
+    assert_eq!(j["mode"], "curvature", "{j}");
+    assert_eq!(j["pinned_path_m"], 0.01, "{j}");
+    assert_eq!(j["converged"], true, "{j}");
+    let lap = j["lap_time_s"].as_f64().unwrap();
+    let quasi = j["start_lap_time_s"].as_f64().unwrap();
+    // On a circle the steady state is the whole lap: no transients, so the re-timed lap is
+    // the quasi-steady one up to the solver's tolerances (0.1 %).
+    assert!((lap - quasi).abs() < 1e-3 * quasi, "{lap} vs {quasi}");
+    assert!(out.exists());
+
+    let bad = dir.path().join("bad.parquet");
+    let o = pitwall(&[
+        "plan",
+        "--track",
+        track.to_str().unwrap(),
+        "--mode",
+        "time",
+        "--drivable",
+        "--out",
+        bad.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("--mode curvature"),
+        "{}",
+        show(&o)
+    );
+    assert!(!bad.exists());
+}
