@@ -69,3 +69,18 @@ pub fn json_of(r: &Run) -> serde_json::Value {
 pub fn json_any(r: &Run) -> serde_json::Value {
     serde_json::from_str(&r.stdout).unwrap_or_else(|e| panic!("{e}: {}\n{}", r.stdout, r.stderr))
 }
+
+/// Runs `pitwall args` and returns its raw output (for tests that check the exit status).
+pub fn pitwall(args: &[&str]) -> std::process::Output {
+    bin().args(args).output().expect("run pitwall")
+}
+
+/// An output's status, stdout and stderr, for assertion messages.
+pub fn show(o: &std::process::Output) -> String {
+    format!(
+        "status {:?}\n--- stdout\n{}\n--- stderr\n{}",
+        o.status.code(),
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}

@@ -2,23 +2,9 @@
 //! iteration of Non-GPR and Double-GPR), the JSON summary, the files, resume and bad input.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn pitwall(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pitwall"))
-        .args(args)
-        .output()
-        .expect("run pitwall")
-}
-
-fn show(o: &Output) -> String {
-    format!(
-        "status {:?}\n--- stdout\n{}\n--- stderr\n{}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use crate::common::{pitwall, show};
 
 fn json(o: &Output) -> serde_json::Value {
     assert_eq!(o.status.code(), Some(0), "{}", show(o));

@@ -1,23 +1,9 @@
 //! `pitwall plan` end to end: the real binary on a small circle track in a temp dir.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-fn pitwall(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_pitwall"))
-        .args(args)
-        .output()
-        .expect("run pitwall")
-}
-
-fn show(o: &Output) -> String {
-    format!(
-        "status {:?}\n--- stdout\n{}\n--- stderr\n{}",
-        o.status.code(),
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
-}
+use crate::common::{pitwall, show};
 
 /// A counter-clockwise circle of radius `r`, `w` m each side, in the TUM CSV layout.
 fn write_circle(dir: &Path, name: &str, r: f64, w: f64) -> PathBuf {
