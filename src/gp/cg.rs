@@ -24,7 +24,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::kernel::{MAX_DIM, Points, dot, kernel_dot_axpy, kernel_row};
+use super::kernel::{MAX_DIM, Points, dot, kernel_dot_axpy, kernel_dot_comp, kernel_row};
 
 /// Rows per tile of the symmetric product.
 const ROW_BLOCK: usize = 64;
@@ -281,6 +281,46 @@ pub(crate) fn symmetric_matvec(xs: &Points, sf2: f64, diag_total: f64, v: &[f64]
     }
 }
 
+/// `r = b - (K_f + diag_total I) x` by rows with compensated sums ([`kernel_dot_comp`]):
+/// twice the kernel evaluations of [`symmetric_matvec`] (no symmetry), used only when the
+/// plain true residual misses the tolerance.
+pub(crate) fn residual_compensated(
+    xs: &Points,
+    sf2: f64,
+    diag_total: f64,
+    b: &[f64],
+    x: &[f64],
+    r: &mut [f64],
+) {
+    let n = xs.n();
+    assert!(b.len() == n && x.len() == n && r.len() == n);
+    r.par_chunks_mut(ROW_BLOCK)
+        .enumerate()
+        .for_each(|(blk, rc)| {
+            let mut a = [0.0; MAX_DIM];
+            for (k, ri) in rc.iter_mut().enumerate() {
+                let i = blk * ROW_BLOCK + k;
+                xs.point(i, &mut a);
+                // K_f has no diagonal: the rows left and right of i, then the diagonal entry
+                // and b in one more error-free step each.
+                let left = kernel_dot_comp(&a, xs, 0, sf2, &x[..i]);
+                let right = kernel_dot_comp(&a, xs, i + 1, sf2, &x[i + 1..]);
+                let d = diag_total * x[i];
+                let de = diag_total.mul_add(x[i], -d);
+                let (s1, e1) = two_sum(left, right);
+                let (s2, e2) = two_sum(s1, d);
+                let (s3, e3) = two_sum(b[i], -s2);
+                *ri = s3 + (e3 - (e1 + e2 + de));
+            }
+        });
+}
+
+fn two_sum(a: f64, b: f64) -> (f64, f64) {
+    let s = a + b;
+    let z = s - a;
+    (s, (a - (s - z)) + (b - z))
+}
+
 /// Record of one CG solve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CgReport {
@@ -300,11 +340,18 @@ pub(crate) struct CgOutcome {
     pub report: CgReport,
 }
 
-/// Preconditioned conjugate gradients for $\hat K x = b$ (Saad, *Iterative Methods for
-/// Sparse Linear Systems*, alg. 9.1), stopped on the recursive residual and checked with one
-/// extra product at the end.
+/// Refinement steps of [`pcg`] with a compensated residual, at most.
+const MAX_REFINEMENTS: usize = 3;
+
+struct PlainCg {
+    x: Vec<f64>,
+    iterations: usize,
+}
+
+/// Preconditioned CG from `x0` (or zero), stopped when the recursive residual is below
+/// `tol_rel` of `|b|` (Saad, *Iterative Methods for Sparse Linear Systems*, alg. 9.1).
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn pcg(
+fn pcg_plain(
     xs: &Points,
     sf2: f64,
     diag_total: f64,
@@ -313,7 +360,7 @@ pub(crate) fn pcg(
     pre: &Preconditioner<'_>,
     tol_rel: f64,
     max_iters: usize,
-) -> CgOutcome {
+) -> PlainCg {
     let n = b.len();
     let bnorm = dot(b, b).sqrt().max(f64::MIN_POSITIVE);
     let mut x = vec![0.0; n];
@@ -356,15 +403,65 @@ pub(crate) fn pcg(
             *pi = zi + beta * *pi;
         }
     }
+    PlainCg { x, iterations }
+}
+
+/// Preconditioned conjugate gradients for $\hat K x = b$ (Saad, *Iterative Methods for
+/// Sparse Linear Systems*, alg. 9.1), stopped on the recursive residual and checked with one
+/// extra product at the end.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn pcg(
+    xs: &Points,
+    sf2: f64,
+    diag_total: f64,
+    b: &[f64],
+    x0: Option<&[f64]>,
+    pre: &Preconditioner<'_>,
+    tol_rel: f64,
+    max_iters: usize,
+) -> CgOutcome {
+    let n = b.len();
+    let bnorm = dot(b, b).sqrt().max(f64::MIN_POSITIVE);
+    let PlainCg {
+        mut x,
+        mut iterations,
+    } = pcg_plain(xs, sf2, diag_total, b, x0, pre, tol_rel, max_iters);
+    let mut r = vec![0.0; n];
+    let mut ap = vec![0.0; n];
     // True residual: the recursive one drifts by O(eps * cond) over many iterations.
     symmetric_matvec(xs, sf2, diag_total, &x, &mut ap);
-    let true_rel = b
+    let mut true_rel = b
         .iter()
         .zip(&ap)
         .map(|(bi, a)| (bi - a) * (bi - a))
         .sum::<f64>()
         .sqrt()
         / bnorm;
+    // Below the tolerance by the recursive residual but not by the recomputed one: the
+    // plain product's own rounding (sums of n terms, in an order that varies with the
+    // threads' work split) is at the tolerance's level. On the 100 000-point benchmark it
+    // stalled at 1.2e-10 against 1e-10, and restarts from the plain residual gained
+    // nothing. Iterative refinement with a compensated residual measures and removes it:
+    // r = b - K x in twice the precision, a correction d from CG on K d = r (plain
+    // products suffice for the correction), x += d.
+    if true_rel > tol_rel && iterations < max_iters {
+        residual_compensated(xs, sf2, diag_total, b, &x, &mut r);
+        true_rel = dot(&r, &r).sqrt() / bnorm;
+        let mut refinements = 0;
+        while true_rel > tol_rel && iterations < max_iters && refinements < MAX_REFINEMENTS {
+            refinements += 1;
+            // The correction needs only the digits the residual misses by.
+            let inner_tol = (0.1 * tol_rel / true_rel).clamp(1e-6, 0.5);
+            let left = max_iters - iterations;
+            let d = pcg_plain(xs, sf2, diag_total, &r, None, pre, inner_tol, left);
+            iterations += d.iterations;
+            for (xi, di) in x.iter_mut().zip(&d.x) {
+                *xi += di;
+            }
+            residual_compensated(xs, sf2, diag_total, b, &x, &mut r);
+            true_rel = dot(&r, &r).sqrt() / bnorm;
+        }
+    }
     CgOutcome {
         x,
         report: CgReport {
@@ -405,6 +502,22 @@ mod tests {
                     .collect()
             })
             .collect()
+    }
+
+    #[test]
+    fn compensated_residual_matches_the_dense_residual() {
+        let xs = points(333, 3, 9);
+        let x: Vec<f64> = (0..333).map(|i| ((i * 5) as f64).sin() * 40.0).collect();
+        let b: Vec<f64> = (0..333).map(|i| ((i * 3) as f64).cos()).collect();
+        let mut r = vec![0.0; 333];
+        residual_compensated(&xs, 0.8, 0.85, &b, &x, &mut r);
+        let k = dense(&xs, 0.8, 0.85);
+        for i in 0..333 {
+            let kx: f64 = k[i].iter().zip(&x).map(|(a, b)| a * b).sum();
+            let want = b[i] - kx;
+            // The dense reference itself rounds: 333 terms of size <= 34.
+            assert!((r[i] - want).abs() < 1e-11, "{i}: {} vs {want}", r[i]);
+        }
     }
 
     #[test]

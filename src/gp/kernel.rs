@@ -414,6 +414,56 @@ multiversion! {
     pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 = dot_impl
 }
 
+/// Error-free sum: `a + b = s + e` exactly (Knuth's TwoSum).
+#[inline(always)]
+fn two_sum(a: f64, b: f64) -> (f64, f64) {
+    let s = a + b;
+    let z = s - a;
+    (s, (a - (s - z)) + (b - z))
+}
+
+/// `sum_j k(a, x_{start+j}) v[j]` with compensated summation: Dot2 of Ogita, Rump and Oishi
+/// (error-free products by FMA, sums by TwoSum, eight lanes), as accurate as a sum in twice
+/// the working precision rounded once. For the true residual of CG, where plain sums of
+/// 100 000 terms left a rounding floor above the tolerance (see [`super::cg`]).
+#[inline(always)]
+fn kernel_dot_comp_impl<const FMA: bool>(
+    a: &[f64; MAX_DIM],
+    pts: &Points,
+    start: usize,
+    sf2: f64,
+    v: &[f64],
+) -> f64 {
+    let mut buf = [0.0f64; TILE];
+    let (mut s, mut c) = ([0.0f64; 8], [0.0f64; 8]);
+    for (t, vc) in v.chunks(TILE).enumerate() {
+        let b = &mut buf[..vc.len()];
+        kernel_row_impl::<FMA>(a, pts, start + t * TILE, sf2, b);
+        for (kb, vb) in b.chunks(8).zip(vc.chunks(8)) {
+            for l in 0..kb.len() {
+                let p = kb[l] * vb[l];
+                // Exact with a fused multiply-add (a libm call without the instruction).
+                let pe = kb[l].mul_add(vb[l], -p);
+                let (t, se) = two_sum(s[l], p);
+                s[l] = t;
+                c[l] += pe + se;
+            }
+        }
+    }
+    let (mut total, mut err) = (0.0, 0.0);
+    for l in 0..8 {
+        let (t, e) = two_sum(total, s[l]);
+        total = t;
+        err += e + c[l];
+    }
+    total + err
+}
+multiversion! {
+    /// `sum_j k(a, x_{start+j}) v[j]` for `j < v.len()`, compensated (see
+    /// [`kernel_dot_comp_impl`]).
+    pub(crate) fn kernel_dot_comp(a: &[f64; MAX_DIM], pts: &Points, start: usize, sf2: f64, v: &[f64]) -> f64 = kernel_dot_comp_impl
+}
+
 /// `sum_j k(a, x_{start+j}) v[j]` for `j < v.len()`.
 pub(crate) fn kernel_dot(
     a: &[f64; MAX_DIM],
@@ -608,6 +658,34 @@ pub fn exp_neg(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn compensated_kernel_sum_is_exact_where_the_plain_one_cancels() {
+        // Every point at the query: all kernel values are exactly sf2 = 1, so the sum is
+        // that of v, whose exact value is the number of ones (1000). The +-1e16 pairs
+        // swallow the ones in plain f64 sums (ulp(1e16) = 2).
+        let n = 3000;
+        let pts = Points::new(vec![vec![0.25; n], vec![-1.0; n]]);
+        let mut a = [0.0; MAX_DIM];
+        a[0] = 0.25;
+        a[1] = -1.0;
+        let v: Vec<f64> = (0..n)
+            .map(|j| match j % 3 {
+                0 => 1e16,
+                1 => -1e16,
+                _ => 1.0,
+            })
+            .collect();
+        assert_eq!(kernel_dot_comp(&a, &pts, 0, 1.0, &v), 1000.0);
+        let plain = kernel_dot(&a, &pts, 0, 1.0, &v);
+        assert!(
+            (plain - 1000.0).abs() > 1.0,
+            "the plain sum cancels: {plain}"
+        );
+        // From an offset and over a ragged length (tiles and lanes not aligned).
+        // Ones at j = 5, 8, ..., 2003.
+        assert_eq!(kernel_dot_comp(&a, &pts, 5, 1.0, &v[5..2004]), 667.0);
+    }
 
     fn ulps(a: f64, b: f64) -> u64 {
         (a.to_bits() as i64 - b.to_bits() as i64).unsigned_abs()

@@ -114,22 +114,27 @@ pub(crate) struct OutputCache {
 }
 
 /// `out[p] = |H k_p|^2` for the `p` points in `ku` (row-major `p x m`), through one matrix
-/// product `G = H K^T` into `g` (at least `rows * p`). As a product, `H` is read once per
-/// batch; hand-written per-point dot products of the 300 x 300 factor took 0.5 ms per
-/// output for 30 points, most of the predict time.
+/// product into `g` (at least `rows * p`). As a product, `H` is read once per batch;
+/// hand-written per-point dot products of the 300 x 300 factor took 0.5 ms per output for
+/// 30 points, most of the predict time. The product is formed transposed,
+/// $G^\top = K H^\top$ (the batch as its rows): faer runs that 30 x 300 x 300 product in
+/// 75 µs against 100 µs for $H K^\top$ on this machine.
 fn quad_forms(h: &[f64], m: usize, ku: &[f64], g: &mut [f64], out: &mut [f64]) {
     let p = out.len();
+    out.fill(0.0);
     let rows = h.len().checked_div(m).unwrap_or(0);
     if rows == 0 {
-        out.fill(0.0);
         return;
     }
-    let hm = MatRef::from_row_major_slice(h, rows, m);
-    let kt = MatRef::from_column_major_slice(&ku[..p * m], m, p);
-    let gm = MatMut::from_column_major_slice_mut(&mut g[..rows * p], rows, p);
-    faer::linalg::matmul::matmul(gm, Accum::Replace, hm, kt, 1.0, Par::Seq);
-    for (i, o) in out.iter_mut().enumerate() {
-        *o = g[i * rows..(i + 1) * rows].iter().map(|v| v * v).sum();
+    // Row-major `rows x m` H is column-major `m x rows` H^T.
+    let kt = MatRef::from_row_major_slice(&ku[..p * m], p, m);
+    let ht = MatRef::from_column_major_slice(h, m, rows);
+    let gm = MatMut::from_column_major_slice_mut(&mut g[..rows * p], p, rows);
+    faer::linalg::matmul::matmul(gm, Accum::Replace, kt, ht, 1.0, Par::Seq);
+    for col in g[..rows * p].chunks_exact(p) {
+        for (o, v) in out.iter_mut().zip(col) {
+            *o += v * v;
+        }
     }
 }
 
@@ -362,7 +367,7 @@ pub struct GpPredictor<'a> {
 struct Scratch {
     /// Kernel values at the pivots, row-major `max_batch x m`.
     ku: Vec<f64>,
-    /// $H k_{Uz}$ per point, column-major `rows x max_batch`.
+    /// $(H k_{Uz})^\top$, column-major `p x rows` for a batch of `p` points.
     g: Vec<f64>,
     /// $\|H k_{Uz}\|^2$ per point.
     quad: Vec<f64>,
