@@ -24,7 +24,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::kernel::{MAX_DIM, Points, dot, kernel_dot_axpy, kernel_dot_comp, kernel_row};
+use super::kernel::{MAX_DIM, Points, dot, kernel_dot_axpy, kernel_dot_comp, kernel_row, two_sum};
 
 /// Rows per tile of the symmetric product.
 const ROW_BLOCK: usize = 64;
@@ -313,12 +313,6 @@ pub(crate) fn residual_compensated(
                 *ri = s3 + (e3 - (e1 + e2 + de));
             }
         });
-}
-
-fn two_sum(a: f64, b: f64) -> (f64, f64) {
-    let s = a + b;
-    let z = s - a;
-    (s, (a - (s - z)) + (b - z))
 }
 
 /// Record of one CG solve.
