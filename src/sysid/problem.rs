@@ -24,6 +24,20 @@ use super::params::{Scaled, with_values};
 use crate::residual::SampledRoad;
 use crate::vehicle::{Model, ModelParams};
 
+/// Parallel tasks per pass over the samples or windows: one per core.
+///
+/// Why so coarse: with rayon's default splitting (dozens of tasks per pass, thousands of
+/// passes per diagnosis) the diagnosis benchmark took 32-127 s from run to run on this
+/// 2-core machine, and 27 s on one thread; with 8 tasks per pass 141-156 s; with 2,
+/// 26-31 s. Waking and synchronising the second worker costs more here than the work it
+/// takes over, so each pass gives it one half and no more.
+const TASKS: usize = 2;
+
+/// Items per task for `n` items.
+fn min_len(n: usize) -> usize {
+    n.div_ceil(TASKS).max(1)
+}
+
 /// One sample used by the fit.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FitRow {
@@ -152,6 +166,7 @@ impl EquationError<'_> {
         self.data
             .rows
             .par_iter()
+            .with_min_len(min_len(self.data.rows.len()))
             .map(|row| {
                 let f = eval_row(self.model, &mp, &self.data.roads[row.road], row);
                 std::array::from_fn(|j| row.xdot[j] - f[j])
@@ -191,6 +206,7 @@ impl LeastSquares for EquationError<'_> {
             .data
             .rows
             .par_iter()
+            .with_min_len(min_len(self.data.rows.len()))
             .fold(
                 || Acc::new(n),
                 |mut acc, row| {
@@ -315,6 +331,7 @@ impl MultipleShooting<'_> {
         let mp = params_at(&self.base, &self.free, p);
         self.windows
             .par_iter()
+            .with_min_len(min_len(self.windows.len()))
             .flat_map_iter(|&w| {
                 let sim = self.simulate(&mp, w);
                 let rows = &self.data.rows[w.0..w.0 + w.1];
@@ -357,6 +374,7 @@ impl LeastSquares for MultipleShooting<'_> {
         let acc = self
             .windows
             .par_iter()
+            .with_min_len(min_len(self.windows.len()))
             .fold(
                 || Acc::new(n),
                 |mut acc, &w| {
