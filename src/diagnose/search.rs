@@ -227,6 +227,9 @@ struct Ctx<'a> {
     p_start_w: f64,
     /// Simulation-error window (samples, 1 s).
     horizon: usize,
+    /// The nominal parameters the data identify (`config.nominal_free` less those dropped
+    /// after the first identification), refitted with every candidate.
+    nominal_free: Vec<ParamId>,
 }
 
 impl Ctx<'_> {
@@ -263,6 +266,29 @@ impl Ctx<'_> {
             }
         })
     }
+}
+
+/// Parameters of an identification that are not measured: at a bound (no standard error) or,
+/// when the information matrix is near-singular, the dominant members of its weakest
+/// combination (components of at least 0.5 in magnitude).
+fn unidentified(r: &sysid::SysidResult) -> Vec<ParamId> {
+    let mut out = Vec::new();
+    for (id, p) in ParamId::ALL.iter().filter_map(|id| {
+        r.parameters
+            .iter()
+            .find(|p| p.name == id.name())
+            .map(|p| (*id, p))
+    }) {
+        let weak = !r.identifiability.identifiable
+            && r.identifiability
+                .weakest
+                .iter()
+                .any(|(n, c)| n == &p.name && c.abs() >= 0.5);
+        if !p.std_err.is_finite() || weak {
+            out.push(id);
+        }
+    }
+    out
 }
 
 /// Laps with fast samples; the held-out lap is the last complete one.
@@ -506,7 +532,7 @@ fn fit_candidate(
     effect: Effect,
     joint: bool,
 ) -> Result<CandidateScore, DiagnoseError> {
-    let nominal = &ctx.config.nominal_free;
+    let nominal = &ctx.nominal_free;
     let (vehicle, parameters, n_params) = match effect.kind() {
         Kind::Params(ids) => {
             let start = effect.augment(base, ctx.p_start_w);
@@ -685,7 +711,8 @@ pub fn diagnose(
         .map(|i| fast(i) && laps_holdout.contains(&data.lap[i]))
         .collect();
     let step = data.sample_step_s().unwrap_or(0.05);
-    let ctx = Ctx {
+    let mut ctx = Ctx {
+        nominal_free: config.nominal_free.clone(),
         horizon: ((1.0 / step).round() as usize).max(2),
         data,
         config,
@@ -700,7 +727,7 @@ pub fn diagnose(
     // 1. Nominal parameters, with the simulation-error refinement (a parameter error must
     //    not look like an effect).
     progress("nominal sysid");
-    let nom = ctx.identify(
+    let mut nom = ctx.identify(
         vehicle,
         &config.nominal_free,
         true,
@@ -708,6 +735,33 @@ pub fn diagnose(
     )?;
     for w in &nom.warnings {
         warnings.push(format!("nominal identification: {w}"));
+    }
+    // A parameter the data do not determine, or one pushed to its bound, is not a measurement
+    // but a sink for whatever the model lacks (a hidden effect drove the rear `mu` of laps
+    // below the grip limit to its bound and took the effect's signature with it). Such
+    // parameters keep the vehicle file's values and the rest is identified again.
+    let dropped = unidentified(&nom);
+    if !dropped.is_empty() && dropped.len() < ctx.nominal_free.len() {
+        ctx.nominal_free.retain(|p| !dropped.contains(p));
+        warnings.push(format!(
+            "nominal identification: {} kept at the vehicle file's value (not determined by \
+             these laps); identified again with {}",
+            dropped
+                .iter()
+                .map(|p| p.name())
+                .collect::<Vec<_>>()
+                .join(", "),
+            ctx.nominal_free
+                .iter()
+                .map(|p| p.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+        progress("nominal sysid (reduced)");
+        nom = ctx.identify(vehicle, &ctx.nominal_free, true, "the nominal parameters")?;
+        for w in &nom.warnings {
+            warnings.push(format!("nominal identification (reduced): {w}"));
+        }
     }
     let nominal_vehicle = nom.vehicle.clone();
     let mut base = nominal_vehicle.clone();

@@ -10,7 +10,7 @@
 //! | `train_features_standardised` | training inputs $z_s$, one array per feature |
 //! | `config` | the [`GpConfig`] used (also in `header.config`) |
 //! | `metadata` | provenance (held-out laps, source table, ...) |
-//! | `outputs[]` | per output: `name`, `y_mean`, `y_std`, `hyperparameters` (standardised), `hyperparameters_original_units` (for reading only), `log_marginal_likelihood`, `alpha` (weights, length `n_train`), `variance_pivots` and `variance_factor` (row-major $H$, see [`super::predict`]), `posterior` (the build report) |
+//! | `outputs[]` | per output: `name`, `y_mean`, `y_std`, `hyperparameters` (standardised), `hyperparameters_original_units` (for reading only), `log_marginal_likelihood`, `alpha` (weights, length `n_train`), `variance_pivots` and `variance_factor` (row-major $H$, see [`super::predict`]), `posterior` (the build report), optional `hyper_hessian` (the curvature a warm refit starts from) |
 //!
 //! The data the model came from is named, with its SHA-256, in `header.inputs`. Floats are
 //! written in shortest round-trip form, so a loaded model predicts bit for bit like the saved
@@ -56,6 +56,10 @@ struct OutputFile {
     variance_pivots: Vec<usize>,
     variance_factor: Vec<f64>,
     posterior: PosteriorReport,
+    /// Per-point cost Hessian the hyperparameter search ended with (row-major, log
+    /// coordinates); absent in older files and for given hyperparameters.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    hyper_hessian: Option<Vec<f64>>,
 }
 
 impl GpModel {
@@ -89,6 +93,7 @@ impl GpModel {
                     variance_pivots: o.variance.pivots.clone(),
                     variance_factor: o.variance.h.clone(),
                     posterior: o.posterior.clone(),
+                    hyper_hessian: o.hyper_hessian.clone(),
                 })
                 .collect(),
         };
@@ -191,6 +196,7 @@ impl GpModel {
                     h: o.variance_factor,
                 },
                 posterior: o.posterior,
+                hyper_hessian: o.hyper_hessian,
             });
         }
         let dense = vec![None; outputs.len()];

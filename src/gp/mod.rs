@@ -269,6 +269,9 @@ pub(crate) struct OutputGp {
     pub alpha: Vec<f64>,
     pub variance: VarianceFactor,
     pub posterior: PosteriorReport,
+    /// Curvature the hyperparameter search ended with (see [`hyper::HyperFit::hessian`]); a
+    /// warm refit starts from it.
+    pub hyper_hessian: Option<Vec<f64>>,
 }
 
 /// A fitted multi-output GP: independent GPs sharing one feature vector.
@@ -495,8 +498,9 @@ fn seeded_order(n: usize, seed: u64) -> Vec<usize> {
 enum HyperSource<'a> {
     /// Search from the default and random starts.
     Search,
-    /// Search from these (standardised units).
-    Warm(Vec<Hyperparameters>),
+    /// Search from these (standardised units), with the curvature each previous search
+    /// ended with, when known.
+    Warm(Vec<(Hyperparameters, Option<Vec<f64>>)>),
     /// Use these (standardised units), no search.
     Fixed(&'a [Hyperparameters], Vec<Option<f64>>),
 }
@@ -546,9 +550,11 @@ impl GpModel {
             .iter()
             .zip(&data.y_scaling)
             .map(|(o, (_, ys))| {
-                o.hyper
+                let h = o
+                    .hyper
                     .to_original_units(&self.scaling.std, o.y_std)
-                    .from_original_units(&data.scaling.std, *ys)
+                    .from_original_units(&data.scaling.std, *ys);
+                (h, o.hyper_hessian.clone())
             })
             .collect();
         Self::build(data, &names, config, HyperSource::Warm(warm), None, &|_| {})
@@ -678,11 +684,14 @@ impl GpModel {
             let y = &data.y[o];
             let (ym, ys) = data.y_scaling[o];
             progress(&format!("`{name}`: hyperparameters"));
-            let (hyper, lml, hrep) = match &source {
-                HyperSource::Fixed(h, lml) => (h[o].clone(), lml[o], None),
+            let (hyper, lml, hrep, hessian) = match &source {
+                HyperSource::Fixed(h, lml) => (h[o].clone(), lml[o], None, None),
                 HyperSource::Search | HyperSource::Warm(_) => {
                     let warm = match &source {
-                        HyperSource::Warm(w) => Some(&w[o]),
+                        HyperSource::Warm(w) => Some(hyper::WarmStart {
+                            hyper: &w[o].0,
+                            hessian: w[o].1.as_deref(),
+                        }),
                         _ => None,
                     };
                     let seed = config
@@ -699,7 +708,7 @@ impl GpModel {
                     }
                     // Standardised -> data units: p(y) = p(y_s) / ys^n.
                     let lml = fit.lml_std - fit.report.n_hyper as f64 * ys.ln();
-                    (fit.hyper, Some(lml), Some(fit.report))
+                    (fit.hyper, Some(lml), Some(fit.report), fit.hessian)
                 }
             };
             let warm = warm_alpha.as_ref().map(|w| &w[o][..]);
@@ -725,6 +734,7 @@ impl GpModel {
                 alpha: post.alpha,
                 variance: post.variance,
                 posterior: post.report,
+                hyper_hessian: hessian,
             });
         }
         let model = GpModel::from_parts(
@@ -1196,6 +1206,72 @@ mod tests {
                 evals(&warm_rep),
                 evals(&cold_rep)
             );
+        }
+    }
+
+    #[test]
+    fn refit_on_grown_data_from_the_saved_curvature_is_one_stage_to_the_same_optimum() {
+        // The lap-by-lap case: a model fitted on the first laps, saved, loaded and re-tuned on
+        // more data. Its final curvature lets the refit skip the screening stages.
+        let (x, y) = three_d_data(900, 8);
+        let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
+        let cfg = GpConfig {
+            restarts: 1,
+            screen_n: 100,
+            ..GpConfig::default()
+        };
+        let head = |v: &[Vec<f64>]| v.iter().map(|c| c[..500].to_vec()).collect::<Vec<_>>();
+        let (first, _) = GpModel::fit(&head(&x), &head(&y), &names, &cfg).unwrap();
+        // On these data y1's last Newton stage converges (its curvature is kept) and y0's
+        // stalls in a line search and L-BFGS finishes (no curvature: its refit is staged).
+        let kept: Vec<bool> = first
+            .outputs
+            .iter()
+            .map(|o| o.hyper_hessian.is_some())
+            .collect();
+        assert_eq!(kept, [false, true]);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("m.json");
+        first
+            .save(&path, crate::artefact::Header::new(io::SCHEMA, io::VERSION))
+            .unwrap();
+        let (loaded, _) = GpModel::load_with_header(&path).unwrap();
+        for (a, b) in loaded.outputs.iter().zip(&first.outputs) {
+            assert_eq!(a.hyper_hessian, b.hyper_hessian, "saved bit for bit");
+        }
+        let (fast, fast_rep) = loaded.fit_warm(&x, &y, &cfg).unwrap();
+        // The same refit without the curvature: the staged search from the warm point.
+        let mut plain = loaded.clone();
+        for o in &mut plain.outputs {
+            o.hyper_hessian = None;
+        }
+        let (staged, staged_rep) = plain.fit_warm(&x, &y, &cfg).unwrap();
+        for o in 0..2 {
+            let (hf, hs) = (
+                fast_rep.outputs[o].hyper.as_ref().unwrap(),
+                staged_rep.outputs[o].hyper.as_ref().unwrap(),
+            );
+            assert_eq!(hs.stages.len(), 3);
+            if !kept[o] {
+                // Without curvature the refit is the staged one (same runs; timings differ).
+                assert_eq!(hf.evaluations, hs.evaluations, "output {o}");
+                assert_eq!(hf.stages.len(), 3, "output {o}");
+                continue;
+            }
+            assert_eq!(hf.stages.len(), 1, "one stage on the full subset");
+            assert_eq!(hf.stages[0].n, 900.min(cfg.max_hyper));
+            let (lf, ls) = (
+                fast.log_marginal_likelihood(o).unwrap(),
+                staged.log_marginal_likelihood(o).unwrap(),
+            );
+            // Same optimum: both stop at a gradient below 1e-4 per point, where the
+            // likelihood is flat to about n |g|^2 / lambda_min ~ 1e-4 nats.
+            assert!((lf - ls).abs() < 1e-3, "output {o}: LML {lf} vs {ls}");
+            eprintln!(
+                "output {o}: {} evaluations from the saved curvature, {} staged; LML {lf:.5} vs {ls:.5}",
+                hf.evaluations, hs.evaluations
+            );
+            assert!(hf.evaluations < hs.evaluations);
         }
     }
 

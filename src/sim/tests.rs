@@ -4,6 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use super::plant::{N_STATE, sx};
+use super::tire::FX_UTILISATION_MAX;
 use super::*;
 use crate::artefact::Header;
 use crate::track::Track;
@@ -389,6 +390,74 @@ fn combined_slip_lowers_lateral_capacity_under_braking_on_the_friction_ellipse()
         sum(&f1),
         d1[sx::VY]
     );
+}
+
+#[test]
+fn combined_slip_model_matches_the_plant_when_braking_beyond_the_rear_grip() {
+    // Rear-only brakes (the plant without `brake_balance`) asking for more than the rear axle's
+    // grip: the plant caps each wheel at FX_UTILISATION_MAX of its grip and keeps the lateral
+    // force of the capped demand. The model with the same combined slip must give the same
+    // accelerations: the demand it cannot deliver neither slows the car nor erases the rear
+    // lateral force.
+    let mut v = audi();
+    v.effects = Default::default();
+    v.chassis.brake_balance_front = 0.0;
+    v.effects.combined_slip = Some(crate::vehicle::CombinedSlip {
+        ellipse_exponent: 2.0,
+    });
+    let plant = TwoTrack::new(&v, &EffectsConfig::nominal(&v));
+    let model = Model::new(&v);
+    let vx = 30.0;
+    let mut x = straight_state(vx);
+    x[sx::VY] = -0.4;
+    x[sx::R] = 0.3;
+    let (lf, lr, m) = (v.chassis.lf_m, v.chassis.lr_m, v.chassis.mass_kg);
+    let rear_grip = v.tire.rear.mu * m * G_M_S2 * lf / (lf + lr);
+    for accel in [-2.0, -9.0] {
+        let inp = Inputs {
+            steer_rad: 0.02,
+            accel_m_s2: accel,
+        };
+        let (d, f) = plant.rhs(&x, &inp, &RoadSample::default());
+        let x6 = [x[sx::VX], x[sx::VY], x[sx::R], 0.0, 0.0, 0.0];
+        let fm = model.f(
+            &crate::vehicle::ConstantRoad::default(),
+            &x6,
+            &[0.02, accel],
+        );
+        let saturated = -accel * m > FX_UTILISATION_MAX * rear_grip;
+        eprintln!(
+            "a = {accel}: saturated {saturated}; plant {:.4} {:.4} {:.4}, model {:.4} {:.4} {:.4}",
+            d[sx::VX],
+            d[sx::VY],
+            d[sx::R],
+            fm[0],
+            fm[1],
+            fm[2]
+        );
+        if saturated {
+            // What the plant delivers: 0.95 of the rear grip, not the demand (`fx_n` includes
+            // the rolling resistance, added back here).
+            let rear_load = (f.fz_n[2] + f.fz_n[3]) / f.fz_n.iter().sum::<f64>();
+            let delivered = -(f.fx_n[2] + f.fx_n[3]) - v.resistance.rx_n * rear_load;
+            assert!(
+                (delivered - FX_UTILISATION_MAX * rear_grip).abs() < 1e-6 * rear_grip,
+                "{delivered} vs {}",
+                FX_UTILISATION_MAX * rear_grip
+            );
+        }
+        // 0.5 %: the plant's rolling resistance acts per wheel and its front forces turn with
+        // the steering; the rest is the same physics.
+        for (k, i) in [sx::VX, sx::VY, sx::R].into_iter().enumerate() {
+            let scale = d[i].abs().max(0.5);
+            assert!(
+                (d[i] - fm[k]).abs() < 5e-3 * scale,
+                "a = {accel}, state {k}: plant {} model {}",
+                d[i],
+                fm[k]
+            );
+        }
+    }
 }
 
 #[test]

@@ -13,10 +13,9 @@
 //! [`FX_UTILISATION_MAX`] `mu F_z` and the lateral force scaled by
 //! `(1 - |F_x / (mu F_z)|^n)^(1/n)`.
 
-/// Share of the friction limit a wheel's longitudinal force may use: traction control and ABS
-/// hold the slip ratio just short of the peak, leaving `(1 - 0.95^2)^(1/2) = 0.31` of the lateral
-/// capacity (n = 2), as a braking ABS tyre keeps some steering.
-pub const FX_UTILISATION_MAX: f64 = 0.95;
+/// Share of the friction limit a wheel's longitudinal force may use (the nominal model's
+/// combined-slip augmentation caps each axle the same way).
+pub use crate::vehicle::model::FX_UTILISATION_MAX;
 
 /// Magic Formula coefficients of one tyre.
 #[derive(Debug, Clone, Copy, PartialEq)]

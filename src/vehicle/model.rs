@@ -59,6 +59,11 @@ pub mod idx {
     pub const AX: usize = 1;
 }
 
+/// Share of an axle's grip its longitudinal force may use when the model has combined slip:
+/// ABS and traction control hold the slip ratio just short of the peak, leaving
+/// `(1 - 0.95^2)^(1/2) = 0.31` of the lateral capacity (n = 2). The plant uses the same limit.
+pub const FX_UTILISATION_MAX: f64 = 0.95;
+
 /// Names of the states, in order (as used in residual and GP column names).
 pub const STATE_NAMES: [&str; 6] = ["vx", "vy", "yaw_rate", "e_psi", "e_y", "s"];
 
@@ -387,6 +392,8 @@ impl Model {
         };
         let mut fyf = df.clone() * shape(&p.front, &alpha[0]);
         let mut fyr = dr.clone() * shape(&p.rear, &alpha[1]);
+        // Longitudinal acceleration the tyres deliver (the demand unless combined slip caps it).
+        let mut ax_tyre = ax.clone();
         if let Some(n) = &p.ellipse_exponent {
             let (fxf, fxr) = if ax.re() >= 0.0 {
                 (T::from(0.0), m.clone() * ax.clone())
@@ -396,20 +403,33 @@ impl Model {
                     m.clone() * ax.clone() * (1.0 - self.brake_balance_front),
                 )
             };
+            // An axle delivers at most FX_UTILISATION_MAX of its grip (ABS and traction
+            // control); a demand beyond it (rear-biased braking) is not delivered, and the
+            // lateral capacity left is that of the capped force, not zero.
+            let cap = |fx: T, peak: &T| -> T {
+                let lim = peak.clone() * FX_UTILISATION_MAX;
+                if fx.re() > lim.re() {
+                    lim
+                } else if fx.re() < -lim.re() {
+                    -lim
+                } else {
+                    fx
+                }
+            };
+            let (fxf_c, fxr_c) = (cap(fxf.clone(), &df), cap(fxr.clone(), &dr));
+            ax_tyre += (fxf_c.clone() - fxf + fxr_c.clone() - fxr) / m.clone();
             let factor = |fx: T, peak: T| -> T {
                 let ratio = (fx / peak).abs();
                 if ratio.re() <= 1e-12 {
                     T::from(1.0)
-                } else if ratio.re() >= 1.0 {
-                    T::from(0.0)
                 } else {
-                    // (1 - ratio^n)^(1/n), with n possibly a dual number.
+                    // (1 - ratio^n)^(1/n), with n possibly a dual number; ratio <= 0.95.
                     let rn = (ratio.ln() * n.clone()).exp();
                     ((T::from(1.0) - rn).ln() / n.clone()).exp()
                 }
             };
-            fyf *= factor(fxf, df.clone());
-            fyr *= factor(fxr, dr.clone());
+            fyf *= factor(fxf_c, df.clone());
+            fyr *= factor(fxr_c, dr.clone());
         }
 
         let theta = match &self.grade_profile {
@@ -418,12 +438,13 @@ impl Model {
         };
         let kappa = road.curvature(&s);
         let (sd, cd) = (delta.sin(), delta.cos());
-        let mut dvx =
-            ax.clone() - (fyf.clone() * sd + p.rx_n.clone() + drag) / m.clone() - theta.sin() * g
-                + r.clone() * vy.clone();
+        let mut dvx = ax_tyre.clone()
+            - (fyf.clone() * sd + p.rx_n.clone() + drag) / m.clone()
+            - theta.sin() * g
+            + r.clone() * vy.clone();
         if vx.re() <= 0.0 {
             // Resistances do not push a stopped car backwards.
-            dvx = ax.clone();
+            dvx = ax_tyre;
         }
         let mut dvy = (fyf.clone() * cd.clone() + fyr.clone()) / m.clone() - r.clone() * vx.clone();
         if let Some(pr) = &self.bank_profile {

@@ -307,7 +307,6 @@ fn hidden_tire_load_sensitivity() {
     check_effect("tire_load_sensitivity");
 }
 #[test]
-#[ignore = "issue 9 known failure: not verified (the baseline driver left the half-scale track at 0.6-0.8 of the limit; rerun at 0.5 pending)"]
 fn hidden_combined_slip() {
     check_effect("combined_slip");
 }
