@@ -355,11 +355,16 @@ pub fn write(
                     .collect::<Vec<_>>()
                     .join(" / "),
                 c.error.clone().unwrap_or_else(|| {
-                    c.parameters
+                    let p = c
+                        .parameters
                         .iter()
                         .map(|p| format!("{} = {}", p.name, sig(p.value)))
                         .collect::<Vec<_>>()
-                        .join("; ")
+                        .join("; ");
+                    match &c.at_bound {
+                        Some(_) => format!("{p} (at a bound of its range: not significant)"),
+                        None => p,
+                    }
                 }),
                 r.signature_correlation
                     .get(&c.name)

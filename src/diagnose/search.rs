@@ -137,8 +137,12 @@ pub struct CandidateScore {
     pub gain: f64,
     /// `gain - n_params ln(N_eff)` (the BIC difference; positive: the effect is worth it).
     pub score: f64,
-    /// Whether `score > 0`.
+    /// Whether `score > 0` with every fitted magnitude inside its range.
     pub significant: bool,
+    /// A fitted magnitude at a bound of its range (the data push it out of the physical
+    /// range, so the fit measures nothing; such a candidate is not significant).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub at_bound: Option<String>,
     /// Why the fit failed, if it did.
     pub error: Option<String>,
     /// The augmented, refitted vehicle.
@@ -533,6 +537,7 @@ fn fit_candidate(
     joint: bool,
 ) -> Result<CandidateScore, DiagnoseError> {
     let nominal = &ctx.nominal_free;
+    let mut at_bound = None;
     let (vehicle, parameters, n_params) = match effect.kind() {
         Kind::Params(ids) => {
             let start = effect.augment(base, ctx.p_start_w);
@@ -567,10 +572,30 @@ fn fit_candidate(
             if let Some(c) = params.iter_mut().find(|p| p.name == "cxw") {
                 c.unit = "kg/m".into();
             }
+            // sysid gives no standard error for a parameter at its bound.
+            if let Some(p) = params.iter().find(|p| !p.fixed && !p.std_err.is_finite()) {
+                at_bound = Some(format!(
+                    "{} = {:.4} is at a bound of its range",
+                    p.name, p.value
+                ));
+            }
             (r.vehicle, params, ids.len())
         }
         Kind::Signal { lo, hi } => {
             let (theta, se) = fit_signal(ctx, base, effect, lo, hi)?;
+            // Within 1 % of either end of the range: the optimum is the range's edge. (At
+            // tau -> 0 the sampled lag is one whole sample of delay, not no lag, so an edge
+            // optimum can still lower the error without measuring a lag.)
+            if theta < lo * 1.01 || theta > hi / 1.01 {
+                at_bound = Some(format!(
+                    "{} = {theta:.4} is at a bound of its range [{lo}, {hi}]",
+                    if effect == Effect::SteeringLag {
+                        "tau_steer"
+                    } else {
+                        "sigma"
+                    }
+                ));
+            }
             // No nominal refit with a signal effect: sysid's equation error and shooting
             // evaluate the lag at the sample (a whole sample of extra delay as tau -> 0) and
             // skip shooting with relaxation (equation error alone is biased by the smoothed
@@ -655,7 +680,8 @@ fn fit_candidate(
         n_eff,
         gain,
         score,
-        significant: score > 0.0 && gain.is_finite(),
+        significant: score > 0.0 && gain.is_finite() && at_bound.is_none(),
+        at_bound,
         error: None,
         vehicle: Some(vehicle),
     })
@@ -793,12 +819,19 @@ pub fn diagnose(
                     gain: f64::NAN,
                     score: f64::NEG_INFINITY,
                     significant: false,
+                    at_bound: None,
                     error: Some(err.to_string()),
                     vehicle: None,
                 }),
             }
         }
-        cands.sort_by(|a, b| b.score.total_cmp(&a.score));
+        // Significant candidates first (a higher score at a bound is not a measurement), then
+        // by score.
+        cands.sort_by(|a, b| {
+            b.significant
+                .cmp(&a.significant)
+                .then(b.score.total_cmp(&a.score))
+        });
         // The best screened candidate, refitted jointly with the nominal parameters: it is
         // chosen if it is still significant.
         let mut best = None;

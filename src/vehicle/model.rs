@@ -28,7 +28,9 @@
 //! transfer `m a_y h_cg / t_w` (shared by the axles like the static load, `a_y ~ vx yaw_rate`)
 //! and lowers each wheel's friction `mu = mu0 (1 - k (F_z - F_z0) / F_z0)`; `combined_slip` scales
 //! the lateral force by `(1 - (|F_x| / (mu F_z))^n)^(1/n)` with the drive force on the rear axle and
-//! the brake force split by `brake_balance_front`; `power_limit` caps `a_x <= p_max / (m vx)`;
+//! the brake force split by `brake_balance_front`, each axle's `F_x` capped at
+//! [`FX_UTILISATION_MAX`] `mu F_z` (what is not delivered does not slow the car);
+//! `power_limit` caps `a_x <= p_max / (m vx)`;
 //! `steering_offset` adds to the recorded steer; `aero_drag` and `rolling_resistance` replace
 //! `c_xw` and `R_x`; `road_grade` and `road_bank` supply `theta(s)` and a lateral gravity term
 //! `g sin(phi(s))` in `vy'`. `steering_lag` and `tire_relaxation` act on signals over time (the

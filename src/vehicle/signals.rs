@@ -47,6 +47,13 @@ pub fn lagged_steer(t_s: &[f64], steer_rad: &[f64], tau_s: f64, delay_s: f64) ->
 }
 
 /// Relaxed slip angles: `d alpha / dt = (vx / sigma) (alpha_ss - alpha)` per axle.
+///
+/// The steady-state slip angle is a continuous signal (it follows the states), so it is taken
+/// as linear between samples (first-order hold), and each step is the exact response to that
+/// ramp with the speed of the step's midpoint. Holding it constant over a step instead would
+/// delay the response by a whole sample as `sigma / vx` falls below the sample interval (at
+/// 20 Hz and race speeds the relaxation time constant is 10-20 ms against 50 ms samples), and a
+/// fitted `sigma` would shrink to make up for that delay.
 pub fn relaxed_slip(
     t_s: &[f64],
     alpha_ss_rad: &[[f64; 2]],
@@ -64,10 +71,18 @@ pub fn relaxed_slip(
     out.push(a);
     for k in 1..n {
         let dt = t_s[k] - t_s[k - 1];
-        let v = vx_m_s[k - 1].max(1.0);
-        let w = (-dt * v / sigma_m).exp();
+        let v = (0.5 * (vx_m_s[k - 1] + vx_m_s[k])).max(1.0);
+        let tau = sigma_m / v;
+        let w = (-dt / tau).exp();
+        // Ramp share of the step: 1 - (tau / dt)(1 - w), from 0 (slow lag) to 1 (no lag).
+        let ramp = if dt > 0.0 {
+            1.0 - tau / dt * (1.0 - w)
+        } else {
+            0.0
+        };
         for i in 0..2 {
-            a[i] = w * a[i] + (1.0 - w) * alpha_ss_rad[k - 1][i];
+            let (u0, u1) = (alpha_ss_rad[k - 1][i], alpha_ss_rad[k][i]);
+            a[i] = w * a[i] + (1.0 - w) * u0 + ramp * (u1 - u0);
         }
         out.push(a);
     }
@@ -111,13 +126,41 @@ mod tests {
         a0[0] = [0.0, 0.0];
         let v = vec![20.0; 200];
         let out = relaxed_slip(&t, &a0, &v, 0.4);
-        // tau = 0.4 / 20 = 0.02 s: after 0.02 s, 1 - 1/e of the way (first sample holds 0).
-        let k = 21;
-        let expect = 0.05 * (1.0 - (-(t[k] - 0.001) / 0.02f64).exp());
-        assert!(
-            (out[k][0] - expect).abs() < 1e-3 * 0.05,
-            "{} vs {expect}",
-            out[k][0]
-        );
+        // tau = 0.4 / 20 = 0.02 s. The input ramps from 0 to c over the first step T and then
+        // holds: y(t) = c (1 - (tau / T)(1 - e^(-T / tau)) e^(-(t - T) / tau)) for t >= T,
+        // which the first-order-hold steps reproduce to rounding.
+        let (c, tau, big_t) = (0.05, 0.02f64, 0.001);
+        for k in [1, 21, 60, 199] {
+            let expect = c
+                * (1.0
+                    - tau / big_t * (1.0 - (-big_t / tau).exp()) * (-(t[k] - big_t) / tau).exp());
+            assert!(
+                (out[k][0] - expect).abs() < 1e-12,
+                "k {k}: {} vs {expect}",
+                out[k][0]
+            );
+        }
+        // After 0.02 s past the ramp, close to 1 - 1/e of the way.
+        assert!((out[21][0] / c - (1.0 - (-1.0f64).exp())).abs() < 0.02);
+    }
+
+    #[test]
+    fn relaxation_faster_than_the_samples_lags_by_its_time_constant_not_a_sample() {
+        // 20 Hz samples, tau = 0.3 / 25 = 12 ms: a slip angle rising at 1 rad/s is followed
+        // with a lag of tau (the ramp response settles to u(t - tau)), not of 50 ms.
+        let t: Vec<f64> = (0..40).map(|k| k as f64 * 0.05).collect();
+        let a: Vec<[f64; 2]> = t.iter().map(|&x| [x, 0.5 * x]).collect();
+        let v = vec![25.0; 40];
+        let out = relaxed_slip(&t, &a, &v, 0.3);
+        let tau = 0.3 / 25.0;
+        for k in 5..40 {
+            // Settled: the transient e^(-t / tau) is below 1e-9 after 5 samples.
+            assert!(
+                (out[k][0] - (t[k] - tau)).abs() < 1e-9,
+                "k {k}: {}",
+                out[k][0]
+            );
+            assert!((out[k][1] - 0.5 * (t[k] - tau)).abs() < 1e-9);
+        }
     }
 }

@@ -311,7 +311,7 @@ fn hidden_combined_slip() {
     check_effect("combined_slip");
 }
 #[test]
-#[ignore = "issue 9 known failure: named, but 0.021 s vs 0.05 s (57 % off) and a spurious tire_relaxation follows"]
+#[ignore = "issue 9 known failure: named, but 0.021 s vs 0.05 s (57 % off), dyaw_rate gap 44 % less (50 % needed), and a spurious tire_relaxation follows"]
 fn hidden_steering_lag() {
     check_effect("steering_lag");
 }
@@ -324,7 +324,7 @@ fn hidden_power_limit() {
     check_effect("power_limit");
 }
 #[test]
-#[ignore = "issue 9 known failure: named, sigma 0.30 m vs 0.4 m (25.1 % off) and a spurious steering_lag follows"]
+#[ignore = "issue 9 known failure: named alone, sigma 0.305 m vs 0.4 m (23.7 % off, within 25 %), but the held-out dvy gap shrinks 44 % (50 % needed)"]
 fn hidden_tire_relaxation() {
     check_effect("tire_relaxation");
 }
