@@ -586,14 +586,14 @@ fn fit_candidate(
             // Within 1 % of either end of the range: the optimum is the range's edge. (At
             // tau -> 0 the sampled lag is one whole sample of delay, not no lag, so an edge
             // optimum can still lower the error without measuring a lag.)
+            let (name, unit) = if effect == Effect::SteeringLag {
+                ("tau_steer", "s")
+            } else {
+                ("sigma", "m")
+            };
             if theta < lo * 1.01 || theta > hi / 1.01 {
                 at_bound = Some(format!(
-                    "{} = {theta:.4} is at a bound of its range [{lo}, {hi}]",
-                    if effect == Effect::SteeringLag {
-                        "tau_steer"
-                    } else {
-                        "sigma"
-                    }
+                    "{name} = {theta:.4} is at a bound of its range [{lo}, {hi}]"
                 ));
             }
             // No nominal refit with a signal effect: sysid's equation error and shooting
@@ -603,18 +603,10 @@ fn fit_candidate(
             let _ = joint;
             let v = with_signal(base, effect, theta);
             let mut params = vec![EffectParam {
-                name: if effect == Effect::SteeringLag {
-                    "tau_steer".into()
-                } else {
-                    "sigma".into()
-                },
+                name: name.into(),
                 value: theta,
                 std_err: se,
-                unit: if effect == Effect::SteeringLag {
-                    "s".into()
-                } else {
-                    "m".into()
-                },
+                unit: unit.into(),
                 fixed: false,
             }];
             if effect == Effect::SteeringLag {
@@ -769,19 +761,12 @@ pub fn diagnose(
     let dropped = unidentified(&nom);
     if !dropped.is_empty() && dropped.len() < ctx.nominal_free.len() {
         ctx.nominal_free.retain(|p| !dropped.contains(p));
+        let names = |ps: &[ParamId]| ps.iter().map(|p| p.name()).collect::<Vec<_>>().join(", ");
         warnings.push(format!(
             "nominal identification: {} kept at the vehicle file's value (not determined by \
              these laps); identified again with {}",
-            dropped
-                .iter()
-                .map(|p| p.name())
-                .collect::<Vec<_>>()
-                .join(", "),
-            ctx.nominal_free
-                .iter()
-                .map(|p| p.name())
-                .collect::<Vec<_>>()
-                .join(", ")
+            names(&dropped),
+            names(&ctx.nominal_free)
         ));
         progress("nominal sysid (reduced)");
         nom = ctx.identify(vehicle, &ctx.nominal_free, true, "the nominal parameters")?;

@@ -604,7 +604,7 @@ pub(crate) fn stage_sizes(n_h: usize, screen_n: usize) -> Vec<usize> {
 /// experiment) only the last stage runs: Newton on the full subset from the previous optimum
 /// with the previous fit's final curvature. In log coordinates a change of standardisation
 /// only shifts `theta`, so that curvature still applies; on the experiment's data it reaches
-/// the same optimum (log marginal likelihood equal to 1e-5) in 4-8 evaluations of the full
+/// the same optimum (log marginal likelihood equal to 1e-5) in 4-9 evaluations of the full
 /// subset where the staged search needs 7-23 plus the smaller stages. If Newton stalls, L-BFGS
 /// takes over from its best point, as in the staged search.
 pub(crate) fn fit(
