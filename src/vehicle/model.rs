@@ -421,6 +421,10 @@ impl Model {
             let (fxf_c, fxr_c) = (cap(fxf.clone(), &df), cap(fxr.clone(), &dr));
             ax_tyre += (fxf_c.clone() - fxf + fxr_c.clone() - fxr) / m.clone();
             let factor = |fx: T, peak: T| -> T {
+                if peak.re() <= 0.0 {
+                    // An unloaded axle has no lateral capacity left (and 0/0 below).
+                    return T::from(0.0);
+                }
                 let ratio = (fx / peak).abs();
                 if ratio.re() <= 1e-12 {
                     T::from(1.0)
