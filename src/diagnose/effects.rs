@@ -9,13 +9,13 @@
 //! - **signal filters** (`steering_lag`, `tire_relaxation`): one time constant acting on a
 //!   recorded signal over time, which num-dual cannot reach through the filter; fitted by
 //!   Brent's method (argmin) on the training simulation error with the nominal parameters at
-//!   their identified values (not refitted: sysid evaluates the lag at the sample, a whole
-//!   sample of extra delay as `tau -> 0`, and skips its simulation error with relaxation);
+//!   their identified values; the joint fit alternates it with the nominal identification;
 //! - **profiles** (`road_grade`, `road_bank`): `theta(s)`, `phi(s)` as periodic piecewise-linear
-//!   functions on knots every `knot_spacing_m`; the residual is linear in `sin theta`
-//!   (`-g sin theta` in `vx'`) and `sin phi` (`g sin phi` in `vy'`), so the knots are the exact
-//!   least-squares solution (faer) with a small second-difference penalty; the chosen profile
-//!   is kept while the nominal parameters are refitted.
+//!   functions on knots every `knot_spacing_m`; the one-step prediction error (no
+//!   differentiated data) is linear in `sin theta` (`-g sin theta` in `vx'`) and `sin phi`
+//!   (`g sin phi` in `vy'` and the bank's share of the load) to first order, so the knots are a
+//!   Gauss–Newton least-squares solution (faer) with a small second-difference penalty; the
+//!   chosen profile is kept while the nominal parameters are refitted.
 
 use serde::{Deserialize, Serialize};
 

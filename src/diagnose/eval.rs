@@ -6,7 +6,7 @@
 //! rows are evaluated: `r_i = xdot_i - f(x_i, u_i; theta)` for `vx, vy, yaw_rate`.
 
 use crate::residual::{LapData, SampledRoad};
-use crate::sysid::problem::{MAX_RK4_STEP_S, rk4_step};
+use crate::sysid::problem::{MAX_RK4_STEP_S, rk4_step, rk4_step_relaxed};
 use crate::vehicle::{Model, signals};
 
 /// The fitted states: `vx, vy, yaw_rate`.
@@ -81,6 +81,42 @@ pub fn residuals(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f64; 3]> 
         .zip(rows)
         .map(|(f, i)| std::array::from_fn(|j| data.xdot[i][j] - f[j]))
         .collect()
+}
+
+/// One-step prediction errors: for each masked row `i` whose next row is the next sample of
+/// the same segment and masked too, `x_{i+1} - Phi_h(x_i)` for `vx, vy, yaw_rate`, where
+/// `Phi_h` integrates the model (RK4, the row's input held, relaxed slips as states) from the
+/// measured state over the sample step `h`. Unlike equation errors these use no
+/// differentiated data: the Savitzky–Golay derivative smooths over 0.4 s, so at a braking
+/// point it leads the measured state and the model's `f` does not, and whatever is fitted to
+/// equation errors there absorbs that artefact. Returns the row `i` with each error.
+pub fn one_step_errors(data: &LapData, model: &Model, mask: &[bool]) -> Vec<(usize, [f64; 3])> {
+    assert_eq!(mask.len(), data.len(), "row mask length");
+    let mut out = Vec::new();
+    for r in data.segment_ranges() {
+        if !mask[r.clone()].iter().any(|&m| m) {
+            continue;
+        }
+        let sig = segment_signals(data, model, r.clone());
+        for i in r.start..r.end - 1 {
+            if !(mask[i] && mask[i + 1]) {
+                continue;
+            }
+            let h = data.t_s[i + 1] - data.t_s[i];
+            let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
+            let u = [sig.steer[i - r.start], data.accel_cmd_m_s2[i]];
+            let mut x = data.x[i];
+            let mut slip = sig.slip.as_ref().map(|s| s[i - r.start]);
+            for _ in 0..m {
+                (x, slip) = step(model, &sig.road, &x, slip, &u, h / m as f64);
+            }
+            let xm = data.x[i + 1];
+            if x.iter().all(|v| v.is_finite()) {
+                out.push((i, [xm[0] - x[0], xm[1] - x[1], xm[2] - x[2]]));
+            }
+        }
+    }
+    out
 }
 
 /// Sum of squares per state.
@@ -247,24 +283,12 @@ pub fn sim_residuals(
             }
             let mut x = data.x[start];
             let mut slip = sig.slip.as_ref().map(|s| s[start - r.start]);
-            // With a lag, the mean road-wheel angle over each interval: the command `d_k`
-            // held from `t_k`, the lag state moving from `y_k` towards it,
-            // `mean = d_k + (y_k - d_k) (tau / h) (1 - exp(-h / tau))` (-> `d_k` as tau -> 0,
-            // where the sample value `y_{k+1}` would add a whole sample of delay).
-            let lag = model.steering_lag;
             let mut ok = true;
             for i in start..end - 1 {
                 let h = data.t_s[i + 1] - data.t_s[i];
                 let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
-                let steer = match lag {
-                    Some((tau, delay)) if tau > 0.0 => {
-                        let d = delayed_at(data, r.clone(), i, delay);
-                        d + (sig.steer[i - r.start] - d) * (tau / h) * (1.0 - (-h / tau).exp())
-                    }
-                    Some((_, delay)) => delayed_at(data, r.clone(), i, delay),
-                    None => sig.steer[i - r.start],
-                };
-                let u = [steer, data.accel_cmd_m_s2[i]];
+                // With a lag, `sig.steer` is already the mean road-wheel angle over the interval.
+                let u = [sig.steer[i - r.start], data.accel_cmd_m_s2[i]];
                 for _ in 0..m {
                     (x, slip) = step(model, &sig.road, &x, slip, &u, h / m as f64);
                 }
@@ -285,25 +309,7 @@ pub fn sim_residuals(
     out
 }
 
-/// The recorded steer at `t_i - delay` (linear interpolation within the segment).
-fn delayed_at(data: &LapData, r: std::ops::Range<usize>, i: usize, delay: f64) -> f64 {
-    if delay <= 0.0 {
-        return data.steer_rad[i];
-    }
-    let td = data.t_s[i] - delay;
-    let mut j = i;
-    while j > r.start && data.t_s[j] > td {
-        j -= 1;
-    }
-    if data.t_s[j] >= td || j + 1 >= r.end {
-        return data.steer_rad[j];
-    }
-    let w = (td - data.t_s[j]) / (data.t_s[j + 1] - data.t_s[j]);
-    data.steer_rad[j] * (1.0 - w) + data.steer_rad[j + 1] * w
-}
-
-/// One RK4 step of the state and, with `tire_relaxation`, the two slip angles
-/// `d alpha / dt = (vx / sigma) (alpha_ss - alpha)`.
+/// One RK4 step of the state and, with `tire_relaxation`, the two slip angles.
 fn step(
     model: &Model,
     road: &SampledRoad,
@@ -312,36 +318,11 @@ fn step(
     u: &[f64; 2],
     h: f64,
 ) -> ([f64; 6], Option<[f64; 2]>) {
-    let (Some(a0), Some(sigma)) = (slip, model.relaxation_length_m) else {
-        return (rk4_step(model, &model.params, road, x, u, h), None);
-    };
-    let f = |z: &[f64; 8]| -> [f64; 8] {
-        let xs: [f64; 6] = std::array::from_fn(|i| z[i]);
-        let al = [z[6], z[7]];
-        let d = model.derivatives_with_slip(&model.params, road, &xs, u, al);
-        let ue = Model::effective_inputs(&model.params, &xs, u);
-        let ss = Model::slip_angles(&model.params, &xs, &ue[0]);
-        let rate = xs[0].max(0.5) / sigma;
-        [
-            d[0],
-            d[1],
-            d[2],
-            d[3],
-            d[4],
-            d[5],
-            rate * (ss[0] - al[0]),
-            rate * (ss[1] - al[1]),
-        ]
-    };
-    let z: [f64; 8] = std::array::from_fn(|i| if i < 6 { x[i] } else { a0[i - 6] });
-    let add = |a: &[f64; 8], b: &[f64; 8], s: f64| -> [f64; 8] {
-        std::array::from_fn(|i| a[i] + b[i] * s)
-    };
-    let k1 = f(&z);
-    let k2 = f(&add(&z, &k1, h / 2.0));
-    let k3 = f(&add(&z, &k2, h / 2.0));
-    let k4 = f(&add(&z, &k3, h));
-    let zn: [f64; 8] =
-        std::array::from_fn(|i| z[i] + (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]) * h / 6.0);
-    (std::array::from_fn(|i| zn[i]), Some([zn[6], zn[7]]))
+    match (slip, model.relaxation_length_m) {
+        (Some(a), Some(sigma)) => {
+            let (xn, an) = rk4_step_relaxed(model, &model.params, road, x, &a, sigma, u, h);
+            (xn, Some(an))
+        }
+        _ => (rk4_step(model, &model.params, road, x, u, h), None),
+    }
 }

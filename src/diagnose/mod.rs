@@ -15,9 +15,10 @@
 //! 2. **Candidates** ([`effects`]): each effect of `../shared/spec/EFFECTS.md` as a physical
 //!    augmentation of the model, fitted on the training laps (sysid's Levenberg–Marquardt with
 //!    num-dual Jacobians and its simulation-error refinement; signal time constants by
-//!    Brent's method on the simulation error; profiles by linear least squares). The chosen
-//!    one is refitted jointly with the nominal parameters (model-parameter effects and
-//!    profiles; see [`effects`] for why signal effects keep the nominal fit).
+//!    Brent's method on the simulation error; profiles by least squares on one-step
+//!    prediction errors). The chosen one is refitted jointly with the nominal parameters (a
+//!    signal effect by a fixed-point iteration of nominal identification and Brent fit,
+//!    extrapolated by Steffensen's method).
 //! 3. **Score** on the held-out lap (the last complete lap), by the 1 s simulation error
 //!    ([`eval::sim_residuals`]: windows start at the measured state and integrate the recorded
 //!    inputs; no differentiated data). The equation error is not used for scoring: the
@@ -27,8 +28,9 @@
 //!    `N_eff = N / tau` (`tau` the integrated autocorrelation time of the candidate's held-out
 //!    residuals: errors within a window are not independent), and the BIC difference
 //!    `score = 2 ln LR - k ln N_eff` (`k` parameters added). Screening fits each candidate's
-//!    own parameters with the nominal ones held; the best significant one is refitted jointly
-//!    with the nominal parameters and added if it is still significant.
+//!    own parameters with the nominal ones held; the best significant one, and every other
+//!    significant one whose signature is collinear with it (step 4), is refitted jointly with
+//!    the nominal parameters, and the best joint score is added if it is still significant.
 //! 4. **Ambiguity and collinearity**: other significant candidates whose gain reaches
 //!    `ambiguity_fraction` of the best's, or whose signature (the change of `f` they make,
 //!    scaled per state) has `|cos| >= collinearity_threshold` with the best's on the training

@@ -12,9 +12,7 @@ use super::effects::{Effect, Kind};
 use super::eval::{self, ReplayRun};
 use crate::residual::LapData;
 use crate::sysid::{self, Holdout, ParamId, ShootingConfig, SysidConfig};
-use crate::vehicle::{
-    G_M_S2, Model, Profile, RoadProfile, SteeringLag, TireRelaxation, VehicleParams,
-};
+use crate::vehicle::{Model, Profile, RoadProfile, SteeringLag, TireRelaxation, VehicleParams};
 
 /// Settings of the diagnosis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -400,6 +398,13 @@ impl CostFunction for Scalar<'_, '_> {
     }
 }
 
+/// Most Steffensen steps (two rounds of nominal identification and signal fit each) of a
+/// signal effect's joint fit.
+const SIGNAL_STEFFENSEN_STEPS: usize = 3;
+
+/// Change of `ln theta` below which a signal's joint fit has settled.
+const SIGNAL_SETTLED: f64 = 0.005;
+
 /// Fits a signal time constant by Brent's method in `ln theta`; returns it with a
 /// Gauss–Newton-type standard error from the curvature of the cost.
 fn fit_signal(
@@ -455,38 +460,71 @@ fn fit_signal(
     Ok((theta, se))
 }
 
-/// Least-squares profile (grade: `which = 0`, bank: `1`) from the training residuals of `base`.
+/// Least-squares profile (grade: `which = 0`, bank: `1`) from the training one-step
+/// prediction errors of `base`.
+///
+/// The profile's effect is linear to first order: a constant `sin theta = e` (`sin phi = e`)
+/// over one step changes the one-step prediction by `e g_i`, where the sensitivity `g_i` is
+/// taken from one prediction with a small constant profile (for the
+/// bank it is less than `g h` in `vy`, as the tyres respond within the step). So the knots are
+/// the Gauss–Newton solution of `err_i = g_i sin(profile(s_i))` in the state the profile acts
+/// on, `s_i` the step's midpoint.
 fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64) {
     let length = ctx.config.track_length_m;
     let n = ((length / ctx.config.knot_spacing_m).round() as usize).max(3);
     let dk = length / n as f64;
-    let r = eval::residuals(ctx.data, &Model::new(base), &ctx.train);
-    let rows: Vec<usize> = (0..ctx.data.len()).filter(|&i| ctx.train[i]).collect();
+    let model = Model::new(base);
+    let e0 = eval::one_step_errors(ctx.data, &model, &ctx.train);
+    const EPS: f64 = 1e-3;
+    let constant = Some(RoadProfile {
+        profile: Profile {
+            length_m: length,
+            s_m: vec![0.0, 0.5 * length],
+            value_rad: vec![EPS.asin(); 2],
+        },
+    });
+    let mut vp = base.clone();
+    if which == 0 {
+        vp.effects.road_grade = constant;
+    } else {
+        vp.effects.road_bank = constant;
+    }
+    let ep = eval::one_step_errors(ctx.data, &Model::new(&vp), &ctx.train);
+    // The state the profile acts on: vx for the grade, vy for the bank. (Through the step's
+    // speed change the grade also moves the yaw rate in a slow hairpin, where the yaw error
+    // has structure of its own that would then set the knot.)
+    let j = which;
+    let rows: Vec<(f64, f64, f64)> = e0
+        .iter()
+        .zip(&ep)
+        .filter(|(a, b)| a.0 == b.0)
+        .map(|(&(i, e), (_, e1))| {
+            let d = ctx.data;
+            let s = d.s_m[i] + 0.5 * (d.x[i + 1][5] - d.x[i][5]);
+            (s.rem_euclid(length), (e[j] - e1[j]) / EPS, e[j])
+        })
+        .collect();
     // Normal equations of the hat basis (tridiagonal + wrap) with a second-difference penalty
     // that only fills knots the laps do not cover (weight 1e-3 of a typical sample's).
     let mut a = faer::Mat::<f64>::zeros(n, n);
     let mut b = faer::Mat::<f64>::zeros(n, 1);
-    for (k, &i) in rows.iter().enumerate() {
-        let s = ctx.data.s_m[i].rem_euclid(length);
+    let mut gg_sum = 0.0;
+    for &(s, g, e) in &rows {
         let u = s / dk;
         let i0 = (u.floor() as usize) % n;
         let i1 = (i0 + 1) % n;
         let w1 = u - u.floor();
         let w0 = 1.0 - w1;
-        // -g sin(theta) = r_vx  /  g sin(phi) = r_vy.
-        let y = if which == 0 {
-            -r[k][0] / G_M_S2
-        } else {
-            r[k][1] / G_M_S2
-        };
-        a[(i0, i0)] += w0 * w0;
-        a[(i1, i1)] += w1 * w1;
-        a[(i0, i1)] += w0 * w1;
-        a[(i1, i0)] += w0 * w1;
-        b[(i0, 0)] += w0 * y;
-        b[(i1, 0)] += w1 * y;
+        let (gg, ge) = (g * g, g * e);
+        gg_sum += gg;
+        a[(i0, i0)] += w0 * w0 * gg;
+        a[(i1, i1)] += w1 * w1 * gg;
+        a[(i0, i1)] += w0 * w1 * gg;
+        a[(i1, i0)] += w0 * w1 * gg;
+        b[(i0, 0)] += w0 * ge;
+        b[(i1, 0)] += w1 * ge;
     }
-    let lambda = 1e-3;
+    let lambda = 1e-3 * gg_sum / rows.len().max(1) as f64;
     for i in 0..n {
         let (im, ip) = ((i + n - 1) % n, (i + 1) % n);
         // (x_{i-1} - 2 x_i + x_{i+1})^2 summed: D^T D.
@@ -506,23 +544,18 @@ fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64) 
     let values: Vec<f64> = (0..n)
         .map(|i| x[(i, 0)].clamp(-0.99, 0.99).asin())
         .collect();
-    // Standard error of a knot: residual variance over the knot's information.
     let fit = Profile {
         length_m: length,
         s_m: (0..n).map(|i| i as f64 * dk).collect(),
         value_rad: values,
     };
+    // Standard error of a knot: residual variance over the knot's information.
     let res_var = {
-        let mut s = 0.0;
-        for (k, &i) in rows.iter().enumerate() {
-            let y = if which == 0 {
-                -r[k][0] / G_M_S2
-            } else {
-                r[k][1] / G_M_S2
-            };
-            s += (y - fit.eval(ctx.data.s_m[i]).sin()).powi(2);
-        }
-        s / (rows.len().max(n + 1) - n) as f64
+        let sum: f64 = rows
+            .iter()
+            .map(|&(s, g, e)| (e - g * fit.eval(s).sin()).powi(2))
+            .sum();
+        sum / rows.len().saturating_sub(n).max(1) as f64
     };
     let info_mean = (0..n).map(|i| a[(i, i)]).sum::<f64>() / n as f64;
     (fit, (res_var / info_mean.max(1e-12)).sqrt())
@@ -582,10 +615,47 @@ fn fit_candidate(
             (r.vehicle, params, ids.len())
         }
         Kind::Signal { lo, hi } => {
-            let (theta, se) = fit_signal(ctx, base, effect, lo, hi)?;
-            // Within 1 % of either end of the range: the optimum is the range's edge. (At
-            // tau -> 0 the sampled lag is one whole sample of delay, not no lag, so an edge
-            // optimum can still lower the error without measuring a lag.)
+            let (mut theta, mut se) = fit_signal(ctx, base, effect, lo, hi)?;
+            // The joint fit is a fixed point: the nominal parameters identified again with
+            // the effect at its value, then the value fitted again on them (a lag held out of
+            // the nominal identification is partly absorbed by it, as a larger yaw inertia,
+            // and the value fitted on that base is too small). Plain alternation converges
+            // linearly (the error falls by about half per round for a lag), so each pair of
+            // rounds is extrapolated by Steffensen's method in `ln theta`.
+            let mut b = base.clone();
+            if joint && !nominal.is_empty() {
+                let round = |theta: f64, b: &VehicleParams| {
+                    let r =
+                        ctx.identify(&with_signal(b, effect, theta), nominal, true, effect.name())?;
+                    let (t, se) = fit_signal(ctx, &r.vehicle, effect, lo, hi)?;
+                    Ok::<_, DiagnoseError>((t, se, r.vehicle))
+                };
+                let mut start = theta;
+                for _ in 0..SIGNAL_STEFFENSEN_STEPS {
+                    let (t1, s1, b1) = round(start, &b)?;
+                    (theta, se, b) = (t1, s1, b1);
+                    let (l0, l1) = (start.ln(), t1.ln());
+                    if (l1 - l0).abs() < SIGNAL_SETTLED {
+                        break;
+                    }
+                    let (t2, s2, b2) = round(t1, &b)?;
+                    (theta, se, b) = (t2, s2, b2);
+                    let l2 = t2.ln();
+                    if (l2 - l1).abs() < SIGNAL_SETTLED {
+                        break;
+                    }
+                    let den = l2 - 2.0 * l1 + l0;
+                    let next = if den.abs() > 1e-12 {
+                        l0 - (l1 - l0).powi(2) / den
+                    } else {
+                        l2
+                    };
+                    start = next.clamp(lo.ln(), hi.ln()).exp();
+                }
+            }
+            let base = &b;
+            // Within 1 % of either end of the range: the optimum is the range's edge, not a
+            // measured value.
             let (name, unit) = if effect == Effect::SteeringLag {
                 ("tau_steer", "s")
             } else {
@@ -596,11 +666,6 @@ fn fit_candidate(
                     "{name} = {theta:.4} is at a bound of its range [{lo}, {hi}]"
                 ));
             }
-            // No nominal refit with a signal effect: sysid's equation error and shooting
-            // evaluate the lag at the sample (a whole sample of extra delay as tau -> 0) and
-            // skip shooting with relaxation (equation error alone is biased by the smoothed
-            // derivatives), so a refit there would be worse than the nominal fit it starts from.
-            let _ = joint;
             let v = with_signal(base, effect, theta);
             let mut params = vec![EffectParam {
                 name: name.into(),
@@ -817,24 +882,48 @@ pub fn diagnose(
                 .cmp(&a.significant)
                 .then(b.score.total_cmp(&a.score))
         });
-        // The best screened candidate, refitted jointly with the nominal parameters: it is
-        // chosen if it is still significant.
-        let mut best = None;
+        // The best screened candidate, refitted jointly with the nominal parameters, and with
+        // it every significant candidate whose signature is collinear with its (the same
+        // residual explained another way: a grade profile follows a drag error on laps
+        // that repeat the same speed along s). The best joint score is chosen if significant.
+        let mut best: Option<CandidateScore> = None;
         if let Some(first) = cands.first().filter(|c| c.significant) {
-            let e = Effect::parse(&first.name)?;
-            progress(&format!("round {round}: joint fit of {}", e.name()));
-            let j = fit_candidate(&ctx, &base, &base_sse, e, true)?;
-            if j.significant {
-                cands[0] = j.clone();
-                best = Some(j);
-            } else {
-                warnings.push(format!(
-                    "round {round}: {} was significant with the nominal parameters held \
-                     (score {:.1}) but not once they were refitted with it (score {:.1})",
-                    e.name(),
-                    first.score,
-                    j.score
-                ));
+            let mut contenders = vec![0];
+            if let Some(fv) = &first.vehicle {
+                for (k, c) in cands.iter().enumerate().skip(1) {
+                    let Some(cv) = c.vehicle.as_ref().filter(|_| c.significant) else {
+                        continue;
+                    };
+                    let rho = signature_correlation(&ctx, &base, fv, cv);
+                    if rho.abs() >= config.collinearity_threshold {
+                        contenders.push(k);
+                    }
+                }
+            }
+            let first_score = first.score;
+            let mut chosen = None;
+            for &k in &contenders {
+                let e = Effect::parse(&cands[k].name)?;
+                progress(&format!("round {round}: joint fit of {}", e.name()));
+                let j = fit_candidate(&ctx, &base, &base_sse, e, true)?;
+                if j.significant && best.as_ref().is_none_or(|b| j.score > b.score) {
+                    best = Some(j.clone());
+                    chosen = Some(k);
+                } else if k == 0 && !j.significant {
+                    warnings.push(format!(
+                        "round {round}: {} was significant with the nominal parameters held \
+                         (score {first_score:.1}) but not once they were refitted with it \
+                         (score {:.1})",
+                        e.name(),
+                        j.score
+                    ));
+                }
+                cands[k] = j;
+            }
+            // The chosen candidate first, the others in their order.
+            if let Some(k) = chosen {
+                let c = cands.remove(k);
+                cands.insert(0, c);
             }
         }
         let mut corr = BTreeMap::new();

@@ -461,6 +461,63 @@ fn combined_slip_model_matches_the_plant_when_braking_beyond_the_rear_grip() {
 }
 
 #[test]
+fn bank_model_matches_the_plant_in_a_banked_corner() {
+    // A corner at 9 m/s^2 on a road banked into it by 0.05 rad: the plant's lateral gravity
+    // `g sin phi` and its load `m (g cos phi + vx r tan phi)`. The model's `road_bank` must
+    // change vy' and r' as the plant does; lateral gravity alone gives about half the change.
+    let mut v = audi();
+    v.effects = Default::default();
+    let phi = 0.05;
+    let plant = TwoTrack::new(&v, &EffectsConfig::nominal(&v));
+    let flat = Model::new(&v);
+    v.effects.road_bank = Some(crate::vehicle::RoadProfile {
+        profile: crate::vehicle::Profile {
+            length_m: 1000.0,
+            s_m: vec![0.0, 500.0],
+            value_rad: vec![phi; 2],
+        },
+    });
+    let banked = Model::new(&v);
+    let mut x = straight_state(30.0);
+    x[sx::VY] = -0.3;
+    x[sx::R] = 0.3;
+    let inp = Inputs {
+        steer_rad: 0.03,
+        accel_m_s2: 0.0,
+    };
+    let road = |bank_rad| RoadSample {
+        bank_rad,
+        ..RoadSample::default()
+    };
+    let (p0, _) = plant.rhs(&x, &inp, &road(0.0));
+    let (p1, _) = plant.rhs(&x, &inp, &road(phi));
+    let x6 = [x[sx::VX], x[sx::VY], x[sx::R], 0.0, 0.0, 100.0];
+    let u = [inp.steer_rad, inp.accel_m_s2];
+    let r0 = crate::vehicle::ConstantRoad::default();
+    let (m0, m1) = (flat.f(&r0, &x6, &u), banked.f(&r0, &x6, &u));
+    let plant_dvy = p1[sx::VY] - p0[sx::VY];
+    let model_dvy = m1[1] - m0[1];
+    eprintln!(
+        "bank {phi}: plant dvy' {plant_dvy:.4} dr' {:.4}, model {model_dvy:.4} {:.4}, g sin phi {:.4}",
+        p1[sx::R] - p0[sx::R],
+        m1[2] - m0[2],
+        G_M_S2 * phi.sin()
+    );
+    // The load term is a large share of the change: lateral gravity alone is far off.
+    assert!((plant_dvy - G_M_S2 * phi.sin()).abs() > 0.3 * plant_dvy.abs());
+    // 2 %: the plant's front forces turn with the steering and it splits loads per wheel.
+    assert!(
+        (model_dvy - plant_dvy).abs() < 0.02 * plant_dvy.abs(),
+        "vy': model {model_dvy} plant {plant_dvy}"
+    );
+    let (pr, mr) = (p1[sx::R] - p0[sx::R], m1[2] - m0[2]);
+    assert!(
+        (mr - pr).abs() < 0.02 * pr.abs().max(0.05),
+        "r': model {mr} plant {pr}"
+    );
+}
+
+#[test]
 fn two_track_slip_gives_inner_and_outer_wheels_their_own_slip_angles() {
     let v = audi();
     let on = TwoTrack::new(&v, &fx("none,two_track_slip"));

@@ -683,16 +683,31 @@ pub fn identify(
     // The refinement's windows and weights, when it ran (for the covariance).
     let mut final_shooting: Option<(Windows, [f64; 6])> = None;
     if let Some(sh) = &config.shooting {
-        if model.relaxation_length_m.is_some() {
+        let step = data.sample_step_s().unwrap_or(0.05);
+        let horizon = ((sh.horizon_s / step).round() as usize).max(2);
+        let windows = shooting_windows(&train, horizon);
+        let ms = MultipleShooting {
+            model: &model,
+            base: base.clone(),
+            free: scaled.clone(),
+            data: &train,
+            weights: [1.0; 6],
+            windows: windows.clone(),
+        };
+        let r = ms.residuals(&p);
+        if windows.is_empty() || !r.iter().all(|x| x.iter().all(|v| v.is_finite())) {
             warnings.push(
-                "tire_relaxation is present: the simulation-error refinement is skipped (its slip \
-                 states are not simulated)"
+                "simulation-error refinement skipped: no window of consecutive samples could \
+                 be simulated"
                     .into(),
             );
         } else {
-            let step = data.sample_step_s().unwrap_or(0.05);
-            let horizon = ((sh.horizon_s / step).round() as usize).max(2);
-            let windows = shooting_windows(&train, horizon);
+            let w = weights_from(&rms_per_state(&r), &config.fit_states);
+            let ms = MultipleShooting { weights: w, ..ms };
+            let (pn, log) = run_lm(ms, p.clone(), sh.max_iters, config, "multiple_shooting", w)?;
+            p = pn;
+            stages.push(log);
+            // Weights at the solution, for the covariance.
             let ms = MultipleShooting {
                 model: &model,
                 base: base.clone(),
@@ -701,32 +716,8 @@ pub fn identify(
                 weights: [1.0; 6],
                 windows: windows.clone(),
             };
-            let r = ms.residuals(&p);
-            if windows.is_empty() || !r.iter().all(|x| x.iter().all(|v| v.is_finite())) {
-                warnings.push(
-                    "simulation-error refinement skipped: no window of consecutive samples could \
-                     be simulated"
-                        .into(),
-                );
-            } else {
-                let w = weights_from(&rms_per_state(&r), &config.fit_states);
-                let ms = MultipleShooting { weights: w, ..ms };
-                let (pn, log) =
-                    run_lm(ms, p.clone(), sh.max_iters, config, "multiple_shooting", w)?;
-                p = pn;
-                stages.push(log);
-                // Weights at the solution, for the covariance.
-                let ms = MultipleShooting {
-                    model: &model,
-                    base: base.clone(),
-                    free: scaled.clone(),
-                    data: &train,
-                    weights: [1.0; 6],
-                    windows: windows.clone(),
-                };
-                let w = weights_from(&rms_per_state(&ms.residuals(&p)), &config.fit_states);
-                final_shooting = Some((windows, w));
-            }
+            let w = weights_from(&rms_per_state(&ms.residuals(&p)), &config.fit_states);
+            final_shooting = Some((windows, w));
         }
     }
 

@@ -263,6 +263,61 @@ pub fn rk4_step<T: DualNum<f64>>(
     })
 }
 
+/// One RK4 step of the state and the two slip angles of `tire_relaxation`,
+/// `d alpha / dt = (vx / sigma) (alpha_ss - alpha)` (`vx` at least 0.5 m/s), the input held.
+#[allow(clippy::too_many_arguments)]
+pub fn rk4_step_relaxed<T: DualNum<f64>>(
+    model: &Model,
+    p: &ModelParams<T>,
+    road: &SampledRoad,
+    x: &[T; 6],
+    slip: &[T; 2],
+    sigma_m: f64,
+    u: &[T; 2],
+    h: f64,
+) -> ([T; 6], [T; 2]) {
+    let f = |z: &[T; 8]| -> [T; 8] {
+        let xs: [T; 6] = std::array::from_fn(|i| z[i].clone());
+        let al = [z[6].clone(), z[7].clone()];
+        let d = model.derivatives_with_slip(p, road, &xs, u, al.clone());
+        let ue = Model::effective_inputs(p, &xs, u);
+        let ss = Model::slip_angles(p, &xs, &ue[0]);
+        let v = if xs[0].re() < 0.5 {
+            T::from(0.5)
+        } else {
+            xs[0].clone()
+        };
+        let rate = v / sigma_m;
+        std::array::from_fn(|i| match i {
+            0..6 => d[i].clone(),
+            _ => rate.clone() * (ss[i - 6].clone() - al[i - 6].clone()),
+        })
+    };
+    let z: [T; 8] = std::array::from_fn(|i| {
+        if i < 6 {
+            x[i].clone()
+        } else {
+            slip[i - 6].clone()
+        }
+    });
+    let add = |a: &[T; 8], b: &[T; 8], s: f64| -> [T; 8] {
+        std::array::from_fn(|i| a[i].clone() + b[i].clone() * s)
+    };
+    let k1 = f(&z);
+    let k2 = f(&add(&z, &k1, h / 2.0));
+    let k3 = f(&add(&z, &k2, h / 2.0));
+    let k4 = f(&add(&z, &k3, h));
+    let zn: [T; 8] = std::array::from_fn(|i| {
+        z[i].clone()
+            + (k1[i].clone() + k2[i].clone() * 2.0 + k3[i].clone() * 2.0 + k4[i].clone())
+                * (h / 6.0)
+    });
+    (
+        std::array::from_fn(|i| zn[i].clone()),
+        [zn[6].clone(), zn[7].clone()],
+    )
+}
+
 /// Windows `[start, start + len)` of at most `horizon` consecutive rows.
 pub fn shooting_windows(data: &FitData, horizon: usize) -> Vec<(usize, usize)> {
     let mut out = Vec::new();
@@ -309,6 +364,10 @@ impl MultipleShooting<'_> {
         let rows = &self.data.rows[start..start + len];
         let road = &self.data.roads[rows[0].road];
         let mut x = lift_x::<T>(&rows[0].x);
+        // With `tire_relaxation`, the slip angles are states too, starting at the relaxed slip
+        // of the recorded signals.
+        let relax = self.model.relaxation_length_m.zip(rows[0].slip);
+        let mut slip = relax.map(|(_, a)| [T::from(a[0]), T::from(a[1])]);
         let mut out = Vec::with_capacity(len);
         out.push(x.clone());
         for k in 0..len - 1 {
@@ -318,7 +377,14 @@ impl MultipleShooting<'_> {
             // would otherwise bias the fit (by ~0.1 % in the tyre coefficients).
             let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
             for _ in 0..m {
-                x = rk4_step(self.model, p, road, &x, &u, h / m as f64);
+                match (relax, &slip) {
+                    (Some((sigma, _)), Some(a)) => {
+                        let (xn, an) =
+                            rk4_step_relaxed(self.model, p, road, &x, a, sigma, &u, h / m as f64);
+                        (x, slip) = (xn, Some(an));
+                    }
+                    _ => x = rk4_step(self.model, p, road, &x, &u, h / m as f64),
+                }
             }
             out.push(x.clone());
         }

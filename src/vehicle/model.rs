@@ -33,7 +33,8 @@
 //! `power_limit` caps `a_x <= p_max / (m vx)`;
 //! `steering_offset` adds to the recorded steer; `aero_drag` and `rolling_resistance` replace
 //! `c_xw` and `R_x`; `road_grade` and `road_bank` supply `theta(s)` and a lateral gravity term
-//! `g sin(phi(s))` in `vy'`. `steering_lag` and `tire_relaxation` act on signals over time (the
+//! `g sin(phi(s))` in `vy'`, the bank also the load `m (g cos phi + vx r tan phi)` (before
+//! downforce). `steering_lag` and `tire_relaxation` act on signals over time (the
 //! steer history, the slip angles), so [`Model::derivatives_with_slip`] takes relaxed slip angles
 //! from the caller and [`super::signals`] filters recorded series.
 
@@ -351,6 +352,15 @@ impl Model {
         let fz_static_r = m.clone() * g * p.lf_m.clone() / l.clone();
         let mut fzf = fz_static_f.clone();
         let mut fzr = fz_static_r.clone();
+        if let Some(pr) = &self.bank_profile {
+            // On a banked road the load is `m (g cos phi + vx r tan phi)`: part of a corner's
+            // acceleration presses the car into the road (as in the plant). Through the tyres'
+            // grip this doubles the bank's lateral effect at 1 g of cornering.
+            let phi = pr.eval_dual(s.clone());
+            let k = phi.cos() + vx.clone() * r.clone() * phi.tan() / g;
+            fzf *= k.clone();
+            fzr *= k;
+        }
         let drag = p.cxw_kg_per_m.clone() * vx.clone() * vx.clone();
         if let Some((cla, bal)) = &p.downforce {
             let lift = cla.clone() * (0.5 * self.rho_kg_m3) * vx.clone() * vx.clone();

@@ -1,10 +1,18 @@
 //! Augmentations that act on signals over time rather than on one state: the `steering_lag`
 //! effect (the road-wheel angle follows the recorded command through a delay and a first-order
 //! lag) and `tire_relaxation` (the slip angle follows its steady-state value with the time
-//! constant `sigma / vx`). Both are exact discretisations of the first-order systems with the
-//! input held between samples, so they work on any sampling.
+//! constant `sigma / vx`). Both are exact discretisations of the first-order systems (the
+//! command held between samples, the steady-state slip linear between them), so they work on
+//! any sampling.
 
 /// Road-wheel angle from a recorded steering command: a pure delay, then a first-order lag.
+///
+/// The command is held from each sample to the next (zero-order hold, as ingest aligns it),
+/// and the value returned at sample `k` is the mean road-wheel angle over `[t_k, t_{k+1})`
+/// (the last sample uses the previous step), the interval over which the sample's input acts
+/// in an RK4 replay and the one over which the unlagged model applies `steer[k]`. So the lag
+/// tends continuously to the unlagged model as `tau, delay -> 0`; the lag state's value at the
+/// sample instant would instead tend to `steer[k-1]`, a whole sample of extra delay.
 ///
 /// `t_s` must increase. Before the first sample minus the delay, the first value is held.
 pub fn lagged_steer(t_s: &[f64], steer_rad: &[f64], tau_s: f64, delay_s: f64) -> Vec<f64> {
@@ -13,7 +21,8 @@ pub fn lagged_steer(t_s: &[f64], steer_rad: &[f64], tau_s: f64, delay_s: f64) ->
     if n == 0 {
         return Vec::new();
     }
-    // Delayed command by linear interpolation in time.
+    // The delayed held command's mean over each interval, which for a delay within any number
+    // of samples is the linear interpolation of the samples at `t_k - delay`.
     let mut j = 0usize;
     let delayed: Vec<f64> = t_s
         .iter()
@@ -32,16 +41,24 @@ pub fn lagged_steer(t_s: &[f64], steer_rad: &[f64], tau_s: f64, delay_s: f64) ->
             steer_rad[j] * (1.0 - w) + steer_rad[j + 1] * w
         })
         .collect();
-    if tau_s <= 0.0 {
+    if tau_s <= 0.0 || n == 1 {
         return delayed;
     }
+    // Lag state `y_k` at the sample instants, the interval's input taken as its mean; over the
+    // interval the state moves from `y_k` towards `d_k`, with mean
+    // `d_k + (y_k - d_k) (tau / h) (1 - exp(-h / tau))`.
     let mut out = Vec::with_capacity(n);
     let mut y = delayed[0];
-    out.push(y);
-    for k in 1..n {
-        let a = (-(t_s[k] - t_s[k - 1]) / tau_s).exp();
-        y = a * y + (1.0 - a) * delayed[k - 1];
-        out.push(y);
+    for k in 0..n {
+        let h = if k + 1 < n {
+            t_s[k + 1] - t_s[k]
+        } else {
+            t_s[k] - t_s[k - 1]
+        };
+        let a = (-h / tau_s).exp();
+        let share = if h > 0.0 { tau_s / h * (1.0 - a) } else { 1.0 };
+        out.push(delayed[k] + (y - delayed[k]) * share);
+        y = a * y + (1.0 - a) * delayed[k];
     }
     out
 }
@@ -95,26 +112,50 @@ mod tests {
 
     #[test]
     fn lag_step_response_is_exponential_and_delay_shifts_it() {
-        let t: Vec<f64> = (0..400).map(|k| k as f64 * 0.005).collect();
+        let h = 0.005;
+        let t: Vec<f64> = (0..400).map(|k| k as f64 * h).collect();
         let u: Vec<f64> = t
             .iter()
             .map(|&x| if x >= 0.5 { 0.1 } else { 0.0 })
             .collect();
-        let y = lagged_steer(&t, &u, 0.1, 0.2);
+        let (tau, c) = (0.1f64, 0.1);
+        let y = lagged_steer(&t, &u, tau, 0.2);
         for (k, &tk) in t.iter().enumerate() {
             // The delayed step reaches the lag at 0.7 s, a sample instant, and the input is held
-            // between samples, so the discretisation is exact at the samples.
+            // between samples, so the interval means are exact: the response
+            // `c (1 - exp(-te / tau))` averaged over `[te, te + h)`.
             let te = tk - 0.7;
-            let expect = if te <= 0.0 {
+            let expect = if te < -1e-12 {
                 0.0
             } else {
-                0.1 * (1.0 - (-te / 0.1).exp())
+                c * (1.0 - tau / h * (1.0 - (-h / tau).exp()) * (-te / tau).exp())
             };
             assert!(
                 (y[k] - expect).abs() < 1e-12,
                 "t {tk}: {} vs {expect}",
                 y[k]
             );
+        }
+    }
+
+    #[test]
+    fn lag_tends_to_the_held_command_as_its_time_constant_vanishes() {
+        // 20 Hz samples of a fast steering sequence: with tau -> 0 and no delay the road-wheel
+        // angle over each interval is the command itself, not the previous sample's.
+        let t: Vec<f64> = (0..60).map(|k| k as f64 * 0.05).collect();
+        let u: Vec<f64> = t.iter().map(|&x| (7.0 * x).sin() * 0.1).collect();
+        // The interval mean departs from the command by (tau / h) (u_{k-1} - u_k).
+        let tau = 1e-7;
+        let y = lagged_steer(&t, &u, tau, 0.0);
+        assert_eq!(y[0], u[0]);
+        for k in 1..t.len() {
+            let expect = u[k] + (u[k - 1] - u[k]) * tau / 0.05;
+            assert!((y[k] - expect).abs() < 1e-14, "k {k}: {} vs {expect}", y[k]);
+        }
+        // A delay of a whole sample and no lag is the previous sample.
+        let d = lagged_steer(&t, &u, 0.0, 0.05);
+        for k in 1..t.len() {
+            assert!((d[k] - u[k - 1]).abs() < 1e-12);
         }
     }
 

@@ -172,7 +172,7 @@ fn truth(effect: &str) -> (&'static str, f64, usize) {
         "load_transfer_longitudinal" => ("h_cg", 0.5136, 2),
         "tire_load_sensitivity" => ("k_load", 0.12, 1),
         "combined_slip" => ("ellipse_exponent", 2.0, 1),
-        // A 20 Hz log cannot separate the 10 ms delay from the 40 ms lag: the diagnosis fits
+        // A 20 Hz log hardly separates the 10 ms delay from the 40 ms lag: the diagnosis fits
         // one lag with the same mean delay, tau + delay = 0.05 s, which is what is compared.
         "steering_lag" => ("tau_steer", 0.05, 2),
         "steering_offset" => ("steer_offset", 0.003, 1),
@@ -287,12 +287,11 @@ fn hidden_rolling_resistance() {
     check_effect("rolling_resistance");
 }
 #[test]
-#[ignore = "issue 9 known failure: grade named, but the profile's RMS error is 68 % and vx gap shrinks 59 % (equation-error SG artefacts at braking points absorbed by the profile)"]
 fn hidden_road_grade() {
     check_effect("road_grade");
 }
 #[test]
-#[ignore = "issue 9 known failure: aero_downforce named instead (bank profile explains 48 % of vy but loses on the BIC penalty of 45 knots)"]
+#[ignore = "issue 9 known failure: aero_downforce named instead (score 3.1); the bank profile scores -66.8 with its 45 knots: the track's banks are spikes (-0.088 rad over 15 m at s = 1750 m) that 50 m knots smooth away, and the nominal model's own vy errors in transients are as large"]
 fn hidden_road_bank() {
     check_effect("road_bank");
 }
@@ -311,7 +310,6 @@ fn hidden_combined_slip() {
     check_effect("combined_slip");
 }
 #[test]
-#[ignore = "issue 9 known failure: named, but 0.021 s vs 0.05 s (57 % off), dyaw_rate gap 44 % less (50 % needed), and a spurious tire_relaxation follows"]
 fn hidden_steering_lag() {
     check_effect("steering_lag");
 }
@@ -324,7 +322,6 @@ fn hidden_power_limit() {
     check_effect("power_limit");
 }
 #[test]
-#[ignore = "issue 9 known failure: named alone, sigma 0.305 m vs 0.4 m (23.7 % off, within 25 %), but the held-out dvy gap shrinks 44 % (50 % needed)"]
 fn hidden_tire_relaxation() {
     check_effect("tire_relaxation");
 }
