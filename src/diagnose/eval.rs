@@ -46,16 +46,24 @@ fn segment_signals(data: &LapData, model: &Model, r: std::ops::Range<usize>) -> 
     SegmentSignals { road, steer, slip }
 }
 
+/// The contiguous segments with at least one masked row, each with its signals.
+fn masked_segments<'a>(
+    data: &'a LapData,
+    model: &'a Model,
+    mask: &'a [bool],
+) -> impl Iterator<Item = (std::ops::Range<usize>, SegmentSignals)> + 'a {
+    assert_eq!(mask.len(), data.len(), "row mask length");
+    data.segment_ranges()
+        .into_iter()
+        .filter(|r| mask[r.clone()].iter().any(|&m| m))
+        .map(|r| (r.clone(), segment_signals(data, model, r)))
+}
+
 /// Model derivatives `f(x_i, u_i)` of `vx, vy, yaw_rate` at the rows where `mask` is true, in
 /// row order.
 pub fn model_derivatives(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f64; 3]> {
-    assert_eq!(mask.len(), data.len(), "row mask length");
     let mut out = Vec::new();
-    for r in data.segment_ranges() {
-        if !mask[r.clone()].iter().any(|&m| m) {
-            continue;
-        }
-        let sig = segment_signals(data, model, r.clone());
+    for (r, sig) in masked_segments(data, model, mask) {
         for (j, i) in r.enumerate() {
             if !mask[i] {
                 continue;
@@ -91,13 +99,8 @@ pub fn residuals(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f64; 3]> 
 /// point it leads the measured state and the model's `f` does not, and whatever is fitted to
 /// equation errors there absorbs that artefact. Returns the row `i` with each error.
 pub fn one_step_errors(data: &LapData, model: &Model, mask: &[bool]) -> Vec<(usize, [f64; 3])> {
-    assert_eq!(mask.len(), data.len(), "row mask length");
     let mut out = Vec::new();
-    for r in data.segment_ranges() {
-        if !mask[r.clone()].iter().any(|&m| m) {
-            continue;
-        }
-        let sig = segment_signals(data, model, r.clone());
+    for (r, sig) in masked_segments(data, model, mask) {
         for i in r.start..r.end - 1 {
             if !(mask[i] && mask[i + 1]) {
                 continue;
@@ -261,14 +264,9 @@ pub fn sim_residuals(
     mask: &[bool],
     horizon: usize,
 ) -> Vec<[f64; 3]> {
-    assert_eq!(mask.len(), data.len(), "row mask length");
     let horizon = horizon.max(2);
     let mut out = Vec::new();
-    for r in data.segment_ranges() {
-        if !mask[r.clone()].iter().any(|&m| m) {
-            continue;
-        }
-        let sig = segment_signals(data, model, r.clone());
+    for (r, sig) in masked_segments(data, model, mask) {
         let mut k = r.start;
         while k < r.end {
             if !mask[k] {

@@ -686,7 +686,7 @@ pub fn identify(
         let step = data.sample_step_s().unwrap_or(0.05);
         let horizon = ((sh.horizon_s / step).round() as usize).max(2);
         let windows = shooting_windows(&train, horizon);
-        let ms = MultipleShooting {
+        let unit_weights = || MultipleShooting {
             model: &model,
             base: base.clone(),
             free: scaled.clone(),
@@ -694,6 +694,7 @@ pub fn identify(
             weights: [1.0; 6],
             windows: windows.clone(),
         };
+        let ms = unit_weights();
         let r = ms.residuals(&p);
         if windows.is_empty() || !r.iter().all(|x| x.iter().all(|v| v.is_finite())) {
             warnings.push(
@@ -708,15 +709,10 @@ pub fn identify(
             p = pn;
             stages.push(log);
             // Weights at the solution, for the covariance.
-            let ms = MultipleShooting {
-                model: &model,
-                base: base.clone(),
-                free: scaled.clone(),
-                data: &train,
-                weights: [1.0; 6],
-                windows: windows.clone(),
-            };
-            let w = weights_from(&rms_per_state(&ms.residuals(&p)), &config.fit_states);
+            let w = weights_from(
+                &rms_per_state(&unit_weights().residuals(&p)),
+                &config.fit_states,
+            );
             final_shooting = Some((windows, w));
         }
     }
