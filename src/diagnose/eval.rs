@@ -97,7 +97,8 @@ pub fn residuals(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f64; 3]> 
 /// measured state over the sample step `h`. Unlike equation errors these use no
 /// differentiated data: the Savitzky–Golay derivative smooths over 0.4 s, so at a braking
 /// point it leads the measured state and the model's `f` does not, and whatever is fitted to
-/// equation errors there absorbs that artefact. Returns the row `i` with each error.
+/// equation errors there absorbs that artefact. Returns the row `i` with each error (not
+/// finite where the prediction diverged).
 pub fn one_step_errors(data: &LapData, model: &Model, mask: &[bool]) -> Vec<(usize, [f64; 3])> {
     let mut out = Vec::new();
     for (r, sig) in masked_segments(data, model, mask) {
@@ -113,10 +114,10 @@ pub fn one_step_errors(data: &LapData, model: &Model, mask: &[bool]) -> Vec<(usi
             for _ in 0..m {
                 (x, slip) = step(model, &sig.road, &x, slip, &u, h / m as f64);
             }
+            // A diverged prediction stays in the list as non-finite errors, so that the lists
+            // of two vehicles on the same rows pair up row by row.
             let xm = data.x[i + 1];
-            if x.iter().all(|v| v.is_finite()) {
-                out.push((i, [xm[0] - x[0], xm[1] - x[1], xm[2] - x[2]]));
-            }
+            out.push((i, [xm[0] - x[0], xm[1] - x[1], xm[2] - x[2]]));
         }
     }
     out

@@ -497,7 +497,7 @@ fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64) 
     let rows: Vec<(f64, f64, f64)> = e0
         .iter()
         .zip(&ep)
-        .filter(|(a, b)| a.0 == b.0)
+        .filter(|(a, b)| a.1[j].is_finite() && b.1[j].is_finite())
         .map(|(&(i, e), (_, e1))| {
             let d = ctx.data;
             let s = d.s_m[i] + 0.5 * (d.x[i + 1][5] - d.x[i][5]);
