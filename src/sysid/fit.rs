@@ -15,7 +15,7 @@ use super::problem::{
     EquationError, FitData, FitRow, MultipleShooting, params_at, rk4_step, shooting_windows,
 };
 use crate::residual::{LapData, SampledRoad};
-use crate::vehicle::{Model, ModelParams, VehicleParams, signals};
+use crate::vehicle::{G_M_S2, Model, ModelParams, VehicleParams, signals};
 
 /// Shooting windows `(first row, rows)`.
 type Windows = Vec<(usize, usize)>;
@@ -262,6 +262,59 @@ fn rows_of(data: &LapData, laps: &[i32], inside: bool, min_speed: f64) -> Vec<us
     (0..data.len())
         .filter(|&i| laps.contains(&data.lap[i]) == inside && data.x[i][0] >= min_speed)
         .collect()
+}
+
+/// Quantile of the friction the laps' lateral acceleration needs, `m |vy' + r vx| / F_z`
+/// (`F_z` with the model's downforce): robust to a few noisy derivative samples.
+const FRICTION_NEEDED_QUANTILE: f64 = 0.99;
+
+/// The friction coefficient that the training rows' lateral acceleration needs (its
+/// [`FRICTION_NEEDED_QUANTILE`]), or `None` without rows.
+///
+/// In a steady corner (`r' = 0`) each axle carries lateral force in proportion to its static
+/// load, so each axle's utilisation equals the car's `a_y / g`: neither axle's `mu` can be
+/// below it.
+fn friction_needed(data: &LapData, rows: &[usize], model: &Model) -> Option<f64> {
+    let p = &model.params;
+    let m = p.mass_kg;
+    let mut need: Vec<f64> = rows
+        .iter()
+        .map(|&i| {
+            let (x, xd) = (&data.x[i], &data.xdot[i]);
+            let lift = p
+                .downforce
+                .map_or(0.0, |(cla, _)| 0.5 * model.rho_kg_m3 * cla * x[0] * x[0]);
+            m * (xd[1] + x[2] * x[0]).abs() / (m * G_M_S2 + lift)
+        })
+        .filter(|v| v.is_finite())
+        .collect();
+    if need.is_empty() {
+        return None;
+    }
+    need.sort_by(f64::total_cmp);
+    let k = ((need.len() - 1) as f64 * FRICTION_NEEDED_QUANTILE).round() as usize;
+    Some(need[k])
+}
+
+/// Starts a free friction coefficient that is below what the laps need at that need instead.
+///
+/// Why: an axle whose curve peaks below the forces the data show is a local minimum of the
+/// equation error. From `mu` 30 % low and `C` high (a curve that peaks early and falls off),
+/// Levenberg-Marquardt flattens the curve (`C` -> 0.5, `E` -> -10, `mu` x2) rather than raise
+/// its peak. The start only moves up: a start above the need is the user's information.
+fn raise_friction_start(scaled: &mut [Scaled], need: f64, warnings: &mut Vec<String>) {
+    for s in scaled.iter_mut() {
+        if matches!(s.id, ParamId::FrontMu | ParamId::RearMu) && s.theta0 < need {
+            warnings.push(format!(
+                "`{}` starts at {need:.3}, not at the vehicle file's {:.3}: the laps' lateral \
+                 acceleration needs at least that friction ({:.0}th percentile)",
+                s.id.name(),
+                s.theta0,
+                100.0 * FRICTION_NEEDED_QUANTILE
+            ));
+            *s = Scaled::new(s.id, need);
+        }
+    }
 }
 
 /// Per-segment model inputs (lagged steer) and relaxed slips over the whole table.
@@ -542,7 +595,7 @@ pub fn identify(
     }
     let model = Model::new(vehicle);
     let base = model.params.clone();
-    let scaled: Vec<Scaled> = scale_free(free, &base)?;
+    let mut scaled: Vec<Scaled> = scale_free(free, &base)?;
     let n = scaled.len();
     let mut warnings = Vec::new();
 
@@ -600,6 +653,9 @@ pub fn identify(
             per_param: config.samples_per_param,
             min_speed_m_s: config.min_speed_m_s,
         });
+    }
+    if let Some(need) = friction_needed(data, &train_rows, &model) {
+        raise_friction_start(&mut scaled, need, &mut warnings);
     }
     let sig = signals_of(data, &model);
     let train = fit_data(data, &sig, &train_rows);

@@ -430,22 +430,28 @@ fn sysid_bad_inputs() {
     assert!(!out.exists());
 }
 
-/// Issue #4's acceptance test on the plant: laps of `pitwall sim --effects none` (the
-/// single-track-equivalent plant), ingested, identified from a start 30 % off.
-///
-/// Known failure since the plant's wheel slip moved to the axle centre (sim `two_track_slip`
-/// now opt-in): yaw inertia, mu and rx are recovered (izz +0.2 %), the cornering stiffness
-/// B C mu of each axle to 0.5 %, but the shape split between B, C and E is not (front B -4.8 %,
-/// rear B -10 %, rear E 0.24). Issue 4 stays open on this; run with `--ignored` to see it.
-#[test]
-#[ignore = "issue 4: tyre shape B/C/E not recovered to 3 % on the current plant (see doc)"]
-fn sysid_recovers_the_plant_parameters_from_30_percent_off() {
-    let dir = tempfile::tempdir().unwrap();
-    let mcap = dir.path().join("none.mcap");
-    let laps = dir.path().join("none.parquet");
-    let start = dir.path().join("start.toml");
-    let out = dir.path().join("identified.toml");
-    // Near the grip limit (0.97): the tyre curves are seen up to their peak.
+/// Every free parameter moved by 30 % the other way: yaw inertia low, the front tyre's peak
+/// low and the rear's high (an oversteering start), C up by 0.3 (to 1.9: it must stay below
+/// 2, so +19 %).
+fn perturbed_the_other_way(v: &VehicleParams) -> VehicleParams {
+    let mut p = v.clone();
+    p.chassis.izz_kg_m2 *= 0.7;
+    p.tire.front.b *= 1.3;
+    p.tire.front.c += 0.3;
+    p.tire.front.mu *= 0.7;
+    p.tire.rear.b *= 0.7;
+    p.tire.rear.c += 0.3;
+    p.tire.rear.mu *= 1.3;
+    p.aero.cxw_kg_per_m *= 0.7;
+    p.resistance.rx_n *= 1.3;
+    p
+}
+
+/// Laps of `pitwall sim --effects none` (the single-track-equivalent plant) at the given
+/// fraction of the grip limit, ingested.
+fn plant_laps(dir: &Path, aggressiveness: &str) -> std::path::PathBuf {
+    let mcap = dir.join(format!("none_{aggressiveness}.mcap"));
+    let laps = dir.join(format!("none_{aggressiveness}.parquet"));
     let r = run(&[
         "sim",
         "--effects",
@@ -453,14 +459,33 @@ fn sysid_recovers_the_plant_parameters_from_30_percent_off() {
         "--laps",
         "4",
         "--driver-aggressiveness",
-        "0.97",
+        aggressiveness,
         "--out",
         s(&mcap),
         "--json",
     ]);
-    json_of(&r);
+    assert_eq!(json_of(&r)["stop"]["reason"], "completed");
     json_of(&run(&["ingest", s(&mcap), "--out", s(&laps), "--json"]));
+    laps
+}
+
+/// Issue #4's acceptance test on the plant: laps of `pitwall sim --effects none` at the grip
+/// limit, ingested, identified from starts 30 % off in either direction.
+///
+/// The laps must reach the tyres' peaks: below the limit the B/C/E split is not determined
+/// (at 0.97 of the limit the rear tyre stays on the rising part of its curve, the information
+/// matrix's condition number is 1e8, and the fit lands at rear B -10 %, rear E 0.24 from any
+/// start, the truth included). sysid must say so there, naming the rear C.
+#[test]
+fn sysid_recovers_the_plant_parameters_from_30_percent_off() {
+    let dir = tempfile::tempdir().unwrap();
     let truth = VehicleParams::builtin_default();
+    let t = ModelParams::from_vehicle(&truth);
+    let out = dir.path().join("identified.toml");
+    let start = dir.path().join("start.toml");
+
+    // Below the limit: the weak combination is reported, not hidden.
+    let laps = plant_laps(dir.path(), "0.97");
     perturbed(&truth).save(&start).unwrap();
     let r = run(&[
         "sysid",
@@ -472,69 +497,97 @@ fn sysid_recovers_the_plant_parameters_from_30_percent_off() {
         "--json",
     ]);
     let j = json_of(&r);
-    eprintln!(
-        "{}",
-        serde_json::to_string_pretty(&j["parameters"]).unwrap()
-    );
-    let t = ModelParams::from_vehicle(&truth);
-    let mut failures = Vec::new();
-    for (name, tv) in [
-        ("izz", t.izz_kg_m2),
-        ("front_b", t.front.b),
-        ("front_c", t.front.c),
-        ("front_mu", t.front.mu),
-        ("rear_b", t.rear.b),
-        ("rear_c", t.rear.c),
-        ("rear_mu", t.rear.mu),
-    ] {
-        let (v, _) = param(&j, name);
-        // The issue's acceptance: within 3 %.
-        if (v - tv).abs() > 0.03 * tv.abs() {
-            failures.push(format!("{name}: {v} vs {tv}"));
-        }
-    }
-    for name in ["front_e", "rear_e"] {
-        let (v, _) = param(&j, name);
-        // E is 0 in the plant, so a relative error is undefined. E trades off against C
-        // (the weakest combination the fit reports on these laps); 0.1 is what an error of
-        // 3 % in C moves E by along that direction.
-        if v.abs() > 0.1 {
-            failures.push(format!("{name}: {v} vs 0"));
-        }
-    }
-    assert!(failures.is_empty(), "{failures:#?}");
-    // The noise floor: residual RMS of the true parameters on the held-out rows.
-    let data = rio::read_lap_table(&laps).unwrap();
-    let hold: Vec<i32> = j["laps_holdout"]
+    let weakest: Vec<&str> = j["weakest_combination"]
         .as_array()
         .unwrap()
         .iter()
-        .map(|v| v.as_i64().unwrap() as i32)
+        .map(|p| p[0].as_str().unwrap())
         .collect();
-    let rows: Vec<usize> = (0..data.len())
-        .filter(|&i| hold.contains(&data.lap[i]) && data.x[i][0] >= 5.0)
-        .collect();
-    let floor = pitwall::residual::compute(
-        &data.select(&rows),
-        &Model::new(&truth),
-        &ResidualConfig {
-            min_speed_m_s: 5.0,
-            ..Default::default()
-        },
-    )
-    .unwrap();
-    for (k, st) in STATES[..3].iter().enumerate() {
-        let v = &floor.set.plan[k];
-        let f = (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
-        let after = j["rms_after"][st].as_f64().unwrap();
+    assert_eq!(j["identifiable"], false, "{}", j["warnings"]);
+    assert!(weakest.contains(&"rear_c"), "{weakest:?}");
+
+    // At the limit.
+    let laps = plant_laps(dir.path(), "1.0");
+    for (which, start_vehicle) in [
+        ("30 % off", perturbed(&truth)),
+        ("30 % off the other way", perturbed_the_other_way(&truth)),
+    ] {
+        start_vehicle.save(&start).unwrap();
+        let r = run(&[
+            "sysid",
+            s(&laps),
+            "--vehicle",
+            s(&start),
+            "--out",
+            s(&out),
+            "--json",
+        ]);
+        let j = json_of(&r);
         eprintln!(
-            "{st}: before {} after {after} floor {f}",
-            j["rms_before"][st]
+            "{which}: {}\n{}",
+            serde_json::to_string_pretty(&j["parameters"]).unwrap(),
+            j["warnings"]
         );
-        // Within 3 % of the floor (the residual of the true parameters): parameter errors
-        // of ~1 % move the residual by a small fraction of the Savitzky-Golay error that
-        // makes the floor.
-        assert!(after < 1.03 * f, "{st}: {after} vs {f}");
+        assert_eq!(j["converged"], true, "{which}: {}", j["warnings"]);
+        let mut failures = Vec::new();
+        for (name, tv) in [
+            ("izz", t.izz_kg_m2),
+            ("front_b", t.front.b),
+            ("front_c", t.front.c),
+            ("front_mu", t.front.mu),
+            ("rear_b", t.rear.b),
+            ("rear_c", t.rear.c),
+            ("rear_mu", t.rear.mu),
+        ] {
+            let (v, _) = param(&j, name);
+            // The issue's acceptance: within 3 %.
+            if (v - tv).abs() > 0.03 * tv.abs() {
+                failures.push(format!("{name}: {v} vs {tv}"));
+            }
+        }
+        for name in ["front_e", "rear_e"] {
+            let (v, _) = param(&j, name);
+            // E is 0 in the plant, so a relative error is undefined. E trades off against C
+            // (the weakest combination the fit reports on these laps); 0.1 is what an error
+            // of 3 % in C moves E by along that direction.
+            if v.abs() > 0.1 {
+                failures.push(format!("{name}: {v} vs 0"));
+            }
+        }
+        assert!(failures.is_empty(), "{which}: {failures:#?}");
+        // The noise floor: residual RMS of the true parameters on the held-out rows.
+        let data = rio::read_lap_table(&laps).unwrap();
+        let hold: Vec<i32> = j["laps_holdout"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_i64().unwrap() as i32)
+            .collect();
+        let rows: Vec<usize> = (0..data.len())
+            .filter(|&i| hold.contains(&data.lap[i]) && data.x[i][0] >= 5.0)
+            .collect();
+        let floor = pitwall::residual::compute(
+            &data.select(&rows),
+            &Model::new(&truth),
+            &ResidualConfig {
+                min_speed_m_s: 5.0,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+        for (k, st) in STATES[..3].iter().enumerate() {
+            let v = &floor.set.plan[k];
+            let f = (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt();
+            let after = j["rms_after"][st].as_f64().unwrap();
+            eprintln!(
+                "{which}, {st}: before {} after {after} floor {f}",
+                j["rms_before"][st]
+            );
+            // Within 3 % of the floor (the residual of the true parameters): parameter
+            // errors of ~1 % move the residual by a small fraction of the Savitzky-Golay
+            // error that makes the floor.
+            assert!(after < 1.03 * f, "{which}, {st}: {after} vs {f}");
+        }
     }
 }
 
