@@ -23,8 +23,9 @@
 //! `../shared/spec/EFFECTS.md`) change the axle loads, the friction or the inputs:
 //! `aero_downforce` adds `0.5 rho C_L A vx^2` split by `aero_balance_front`;
 //! `load_transfer_longitudinal` moves `m a h_cg / L` from the front to the rear axle, with
-//! `a = a_x - (F_xw + R_x)/m` (the commanded acceleration net of resistances, a quasi-static
-//! approximation); `tire_load_sensitivity` splits each axle into two wheels with the lateral
+//! `a = a_x - R_x/m` (the ground forces per mass: the pitch moment about the CoG comes from the
+//! forces at the contact patches, while drag acts near the CoG's height and adds none, as in
+//! the plant; a quasi-static approximation); `tire_load_sensitivity` splits each axle into two wheels with the lateral
 //! transfer `m a_y h_cg / t_w` (shared by the axles like the static load, `a_y ~ vx yaw_rate`)
 //! and lowers each wheel's friction `mu = mu0 (1 - k (F_z - F_z0) / F_z0)`; `combined_slip` scales
 //! the lateral force by `(1 - (|F_x| / (mu F_z))^n)^(1/n)` with the drive force on the rear axle and
@@ -368,8 +369,9 @@ impl Model {
             fzr += (T::from(1.0) - bal.clone()) * lift;
         }
         if let Some(h) = &p.load_transfer_h_m {
-            let a_net = ax.clone() - (drag.clone() + p.rx_n.clone()) / m.clone();
-            let dfz = m.clone() * a_net * h.clone() / l.clone();
+            // Ground forces only: drag acts near the CoG's height, so it adds no pitch moment.
+            let a_ground = ax.clone() - p.rx_n.clone() / m.clone();
+            let dfz = m.clone() * a_ground * h.clone() / l.clone();
             fzf -= dfz.clone();
             fzr += dfz;
         }

@@ -296,7 +296,7 @@ fn hidden_road_bank() {
     check_effect("road_bank");
 }
 #[test]
-#[ignore = "issue 9 known failure: named, h_cg 0.369 m vs 0.514 m (28 % off; plant has an 80 ms suspension lag the model lacks)"]
+#[ignore = "issue 9 known failure: named, h_cg 0.373 m vs 0.514 m (27 % off). The plant has an 80 ms suspension lag the quasi-static model lacks: with the lag at 10 ms the same diagnosis gives 0.483 m (6 % off)"]
 fn hidden_load_transfer_longitudinal() {
     check_effect("load_transfer_longitudinal");
 }
