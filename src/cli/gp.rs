@@ -74,6 +74,11 @@ pub struct FitArgs {
     /// Hold out the last N laps (highest `lap` numbers) for `gp validate` on this table.
     #[arg(long, default_value_t = 0)]
     pub holdout_laps: usize,
+    /// Refit a model written by `gp fit` on this (grown) table: the hyperparameter search
+    /// starts from its hyperparameters and curvature instead of the default and random
+    /// starts (`--restarts` is then unused), as the experiment refits lap by lap.
+    #[arg(long)]
+    pub warm_from: Option<PathBuf>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -196,9 +201,29 @@ fn fit(a: FitArgs) -> anyhow::Result<Outcome> {
         bar.set_message(msg.to_string());
         bar.inc(1);
     };
-    let (mut model, report) =
-        GpModel::fit_with_progress(&train.features, &train.outputs, &names, &config, &progress)
-            .with_context(|| format!("fitting {}", a.data.display()))?;
+    let fitted = match &a.warm_from {
+        None => {
+            GpModel::fit_with_progress(&train.features, &train.outputs, &names, &config, &progress)
+        }
+        Some(w) => {
+            let (prev, _) = GpModel::load_with_header(w)
+                .with_context(|| format!("reading the --warm-from model {}", w.display()))?;
+            let prev_names = prev.names();
+            if prev_names != names {
+                bail!(
+                    "{}: fitted on features [{}] and outputs [{}], not [{}] and [{}]: pass the \
+                     same --features and --outputs (and --target) as that fit",
+                    w.display(),
+                    prev_names.features.join(", "),
+                    prev_names.outputs.join(", "),
+                    names.features.join(", "),
+                    names.outputs.join(", ")
+                );
+            }
+            prev.fit_warm(&train.features, &train.outputs, &config)
+        }
+    };
+    let (mut model, report) = fitted.with_context(|| format!("fitting {}", a.data.display()))?;
     bar.finish_and_clear();
     for w in &report.warnings {
         eprintln!("warning: {w}");
@@ -247,6 +272,8 @@ fn fit(a: FitArgs) -> anyhow::Result<Outcome> {
         "hyper_seconds": report.hyper_seconds,
         "posterior_seconds": report.posterior_seconds,
         "solver": report.outputs.iter().map(|o| (o.name.clone(), json!(o.posterior.solver))).collect::<Map<_, _>>(),
+        "hyper_search": report.outputs.iter().map(|o| (o.name.clone(), json!(o.hyper))).collect::<Map<_, _>>(),
+        "warm_from": a.warm_from.as_ref().map(|w| w.display().to_string()),
         "warnings": report.warnings,
     });
     if a.json {

@@ -322,3 +322,65 @@ fn bad_input_is_reported_with_file_column_and_fix() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("missing.gp"));
 }
+
+/// `gp fit --warm-from`: a refit on a grown table starts from the earlier model and reaches
+/// the optimum a cold fit on the same table reaches, with fewer evaluations; a model of other
+/// columns is refused with the fix named.
+#[test]
+fn warm_refit_on_grown_data_reaches_the_cold_optimum() {
+    let (_keep, d) = dir();
+    write_table(&d.join("small.csv"), 400, 1, None, "");
+    // The grown table: the first 400 rows again, then 200 new ones (as laps accumulate).
+    write_table(&d.join("grown.csv"), 600, 1, None, "");
+    let fit = |data: &str, out: &str, warm: Option<&str>, feats: &str| {
+        let mut args = vec![
+            "gp",
+            "fit",
+            data,
+            "--features",
+            feats,
+            "--outputs",
+            "y1,y2",
+            "--out",
+            out,
+            "--json",
+        ];
+        if let Some(w) = warm {
+            args.extend(["--warm-from", w]);
+        }
+        pitwall(&d, &args)
+    };
+    json(&fit("small.csv", "small.gp", None, "vy,yaw_rate,steer"));
+    let cold = json(&fit("grown.csv", "cold.gp", None, "vy,yaw_rate,steer"));
+    let warm = json(&fit(
+        "grown.csv",
+        "warm.gp",
+        Some("small.gp"),
+        "vy,yaw_rate,steer",
+    ));
+    assert_eq!(warm["warm_from"], "small.gp");
+    assert_eq!(warm["n_train"], 600);
+    for o in ["y1", "y2"] {
+        let (lc, lw) = (
+            cold["log_marginal_likelihood"][o].as_f64().unwrap(),
+            warm["log_marginal_likelihood"][o].as_f64().unwrap(),
+        );
+        // The same optimum: the search stops at a per-point gradient of 1e-4, which leaves
+        // the log likelihood within ~1e-3 nats of the optimum on 600 points.
+        assert!((lc - lw).abs() < 1e-2, "{o}: cold {lc}, warm {lw}");
+        let (ec, ew) = (
+            cold["hyper_search"][o]["evaluations"].as_u64().unwrap(),
+            warm["hyper_search"][o]["evaluations"].as_u64().unwrap(),
+        );
+        assert!(ew < ec, "{o}: warm {ew} evaluations, cold {ec}");
+    }
+    // Other feature columns: refused, naming the model file and the fix.
+    let bad = fit("grown.csv", "bad.gp", Some("small.gp"), "vy,yaw_rate");
+    assert_eq!(bad.status.code(), Some(2), "{bad:?}");
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(
+        err.contains("small.gp") && err.contains("--features"),
+        "{err}"
+    );
+    assert!(!d.join("bad.gp").exists());
+}
