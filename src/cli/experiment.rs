@@ -210,12 +210,15 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
             eprintln!("- {tag}: {} ({})", f.claim, f.evidence);
         }
         eprintln!(
-            "time per stage (s): precompute {:.1}, plan {:.1}, drive {:.1}, GP fit {:.1}, \
-             ingest+residuals {:.1}; total {:.1} ({} iterations run, {} resumed)",
+            "time per stage (s): precompute {:.1}, plan {:.1}, drive {:.1}, GP fit {:.1} \
+             (hyperparameters {:.1}, posteriors {:.1}), ingest+residuals {:.1}; total {:.1} \
+             ({} iterations run, {} resumed)",
             s.precompute_s,
             s.plan_s,
             s.drive_s,
             s.gp_fit_s,
+            s.gp_hyper_s,
+            s.gp_posterior_s,
             s.data_s,
             s.total_s,
             outcome.ran,

@@ -76,6 +76,10 @@ pub struct StageSeconds {
     pub drive_s: f64,
     /// GP fits.
     pub gp_fit_s: f64,
+    /// Of which hyperparameter searches.
+    pub gp_hyper_s: f64,
+    /// Of which posteriors on all points.
+    pub gp_posterior_s: f64,
     /// Ingest and residuals.
     pub data_s: f64,
     /// Whole run.
@@ -340,6 +344,10 @@ impl Experiment<'_> {
                     secs.plan_s += m.seconds.plan_s;
                     secs.drive_s += m.seconds.drive_s;
                     secs.gp_fit_s += m.seconds.gp_fit_s;
+                    for g in [&m.gp_plan, &m.gp_mpc].into_iter().flatten() {
+                        secs.gp_hyper_s += g.hyper_seconds;
+                        secs.gp_posterior_s += g.posterior_seconds;
+                    }
                     secs.data_s += m.seconds.data_s;
                     m
                 };
@@ -613,26 +621,28 @@ impl Experiment<'_> {
                 }),
             )
         };
-        let (model, path, warm, shared, n_hyper) = if iteration == 1 {
+        let (model, path, warm, shared, rep) = if iteration == 1 {
             let path = self.store.shared_gp(trial, kind);
             if path.exists() {
                 let (m, _) = GpModel::load_with_header(&path)?;
-                let nh = m.n_train().min(cfg.max_hyper);
-                (m, path, false, true, nh)
+                (m, path, false, true, None)
             } else {
                 let feats: Vec<&str> = self.config.features.iter().map(String::as_str).collect();
                 let names = GpNames::new(&feats, &kind.outputs());
                 let (m, rep) = GpModel::fit(x, &y, &names, &cfg).map_err(err)?;
                 m.save(&path, header())?;
-                (m, path, false, true, rep.n_hyper)
+                (m, path, false, true, Some(rep))
             }
         } else {
             let prev = self.previous_gp(trial, method, iteration, kind)?;
             let (m, rep) = prev.fit_warm(x, &y, &cfg).map_err(err)?;
             let path = self.store.gp(trial, method, iteration, kind);
             m.save(&path, header())?;
-            (m, path, true, false, rep.n_hyper)
+            (m, path, true, false, Some(rep))
         };
+        let n_hyper = rep
+            .as_ref()
+            .map_or(model.n_train().min(cfg.max_hyper), |r| r.n_hyper);
         let hyper = (0..model.n_outputs())
             .map(|o| model.hyperparameters(o))
             .collect();
@@ -647,6 +657,15 @@ impl Experiment<'_> {
             shared,
             hyperparameters: hyper,
             fit_seconds: t0.elapsed().as_secs_f64(),
+            hyper_seconds: rep.as_ref().map_or(0.0, |r| r.hyper_seconds),
+            posterior_seconds: rep.as_ref().map_or(0.0, |r| r.posterior_seconds),
+            hyper_evaluations: rep.as_ref().map_or(0, |r| {
+                r.outputs
+                    .iter()
+                    .filter_map(|o| o.hyper.as_ref())
+                    .map(|h| h.evaluations)
+                    .sum()
+            }),
         };
         Ok((model, info))
     }

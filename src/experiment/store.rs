@@ -158,6 +158,15 @@ pub struct GpFitInfo {
     pub hyperparameters: Vec<Hyperparameters>,
     /// Wall time of the fit (s; 0 when the shared fit was reused).
     pub fit_seconds: f64,
+    /// Of which the hyperparameter searches (s; absent in metrics of older runs: 0).
+    #[serde(default)]
+    pub hyper_seconds: f64,
+    /// Of which the posteriors on all points (s).
+    #[serde(default)]
+    pub posterior_seconds: f64,
+    /// Log-likelihood evaluations of the hyperparameter searches, all outputs.
+    #[serde(default)]
+    pub hyper_evaluations: usize,
 }
 
 /// Mean absolute model error of one output on an iteration's lap.

@@ -211,6 +211,16 @@ fn gps_are_refitted_every_iteration_and_warm_started_after_the_first() {
             assert!(ib.n_train > ia.n_train, "{m:?}");
             assert!(ib.file.contains(m.slug()), "{}", ib.file);
             assert_ne!(ia.hyperparameters, ib.hyperparameters, "{m:?}: refitted");
+            // The refit's time splits into its search and its posterior, and the search ran.
+            assert!(ib.hyper_evaluations > 0 && ib.hyper_seconds > 0.0, "{m:?}");
+            assert!(
+                ib.posterior_seconds > 0.0
+                    && ib.hyper_seconds + ib.posterior_seconds <= ib.fit_seconds,
+                "{m:?}: {} + {} vs {}",
+                ib.hyper_seconds,
+                ib.posterior_seconds,
+                ib.fit_seconds
+            );
             let (model, _) = crate::gp::GpModel::load_with_header(&f.out.join(&ib.file)).unwrap();
             assert_eq!(model.n_train(), ib.n_train);
         }
@@ -244,7 +254,9 @@ fn comparable(m: &IterationMetrics) -> serde_json::Value {
     v["mpc"] = serde_json::Value::Null;
     for k in ["gp_plan", "gp_mpc"] {
         if v[k].is_object() {
-            v[k]["fit_seconds"] = serde_json::Value::Null;
+            for t in ["fit_seconds", "hyper_seconds", "posterior_seconds"] {
+                v[k][t] = serde_json::Value::Null;
+            }
         }
     }
     v
