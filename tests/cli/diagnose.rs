@@ -301,7 +301,7 @@ fn hidden_load_transfer_longitudinal() {
     check_effect("load_transfer_longitudinal");
 }
 #[test]
-#[ignore = "issue 9 known failure: aero_downforce named, k_load fitted near 0"]
+#[ignore = "issue 9 known failure: nothing found. k_load fits 0 (score -3.8; aero_downforce scores 63 but at its balance bound 1.0): the nominal identification absorbs the effect as lower friction and a steeper B (mu 1.28/1.35, B 11.3/12.1 against 1.5 and 10/11). Not the plant's 80 ms suspension lag: with 10 ms the same"]
 fn hidden_tire_load_sensitivity() {
     check_effect("tire_load_sensitivity");
 }
