@@ -483,20 +483,21 @@ fn sysid_recovers_the_plant_parameters_from_30_percent_off() {
     let t = ModelParams::from_vehicle(&truth);
     let out = dir.path().join("identified.toml");
     let start = dir.path().join("start.toml");
+    let sysid = |laps: &Path, from: &VehicleParams| {
+        from.save(&start).unwrap();
+        json_of(&run(&[
+            "sysid",
+            s(laps),
+            "--vehicle",
+            s(&start),
+            "--out",
+            s(&out),
+            "--json",
+        ]))
+    };
 
     // Below the limit: the weak combination is reported, not hidden.
-    let laps = plant_laps(dir.path(), "0.97");
-    perturbed(&truth).save(&start).unwrap();
-    let r = run(&[
-        "sysid",
-        s(&laps),
-        "--vehicle",
-        s(&start),
-        "--out",
-        s(&out),
-        "--json",
-    ]);
-    let j = json_of(&r);
+    let j = sysid(&plant_laps(dir.path(), "0.97"), &perturbed(&truth));
     let weakest: Vec<&str> = j["weakest_combination"]
         .as_array()
         .unwrap()
@@ -512,17 +513,7 @@ fn sysid_recovers_the_plant_parameters_from_30_percent_off() {
         ("30 % off", perturbed(&truth)),
         ("30 % off the other way", perturbed_the_other_way(&truth)),
     ] {
-        start_vehicle.save(&start).unwrap();
-        let r = run(&[
-            "sysid",
-            s(&laps),
-            "--vehicle",
-            s(&start),
-            "--out",
-            s(&out),
-            "--json",
-        ]);
-        let j = json_of(&r);
+        let j = sysid(&laps, &start_vehicle);
         eprintln!(
             "{which}: {}\n{}",
             serde_json::to_string_pretty(&j["parameters"]).unwrap(),
