@@ -239,6 +239,26 @@ impl LeastSquares for EquationError<'_> {
     }
 }
 
+/// One classical RK4 step of `z' = f(z)` over `h`, for any state size and number type.
+fn rk4<T: DualNum<f64>, const N: usize>(
+    f: impl Fn(&[T; N]) -> [T; N],
+    z: &[T; N],
+    h: f64,
+) -> [T; N] {
+    let add = |a: &[T; N], b: &[T; N], s: f64| -> [T; N] {
+        std::array::from_fn(|i| a[i].clone() + b[i].clone() * s)
+    };
+    let k1 = f(z);
+    let k2 = f(&add(z, &k1, h / 2.0));
+    let k3 = f(&add(z, &k2, h / 2.0));
+    let k4 = f(&add(z, &k3, h));
+    std::array::from_fn(|i| {
+        z[i].clone()
+            + (k1[i].clone() + k2[i].clone() * 2.0 + k3[i].clone() * 2.0 + k4[i].clone())
+                * (h / 6.0)
+    })
+}
+
 /// RK4 step of the model with input held, generic over dual numbers.
 pub fn rk4_step<T: DualNum<f64>>(
     model: &Model,
@@ -248,19 +268,7 @@ pub fn rk4_step<T: DualNum<f64>>(
     u: &[T; 2],
     h: f64,
 ) -> [T; 6] {
-    let f = |z: &[T; 6]| model.derivatives(p, road, z, u);
-    let add = |a: &[T; 6], b: &[T; 6], s: f64| -> [T; 6] {
-        std::array::from_fn(|i| a[i].clone() + b[i].clone() * s)
-    };
-    let k1 = f(x);
-    let k2 = f(&add(x, &k1, h / 2.0));
-    let k3 = f(&add(x, &k2, h / 2.0));
-    let k4 = f(&add(x, &k3, h));
-    std::array::from_fn(|i| {
-        x[i].clone()
-            + (k1[i].clone() + k2[i].clone() * 2.0 + k3[i].clone() * 2.0 + k4[i].clone())
-                * (h / 6.0)
-    })
+    rk4(|z: &[T; 6]| model.derivatives(p, road, z, u), x, h)
 }
 
 /// One RK4 step of the state and the two slip angles of `tire_relaxation`,
@@ -300,18 +308,7 @@ pub fn rk4_step_relaxed<T: DualNum<f64>>(
             slip[i - 6].clone()
         }
     });
-    let add = |a: &[T; 8], b: &[T; 8], s: f64| -> [T; 8] {
-        std::array::from_fn(|i| a[i].clone() + b[i].clone() * s)
-    };
-    let k1 = f(&z);
-    let k2 = f(&add(&z, &k1, h / 2.0));
-    let k3 = f(&add(&z, &k2, h / 2.0));
-    let k4 = f(&add(&z, &k3, h));
-    let zn: [T; 8] = std::array::from_fn(|i| {
-        z[i].clone()
-            + (k1[i].clone() + k2[i].clone() * 2.0 + k3[i].clone() * 2.0 + k4[i].clone())
-                * (h / 6.0)
-    });
+    let zn = rk4(f, &z, h);
     (
         std::array::from_fn(|i| zn[i].clone()),
         [zn[6].clone(), zn[7].clone()],
