@@ -10,12 +10,18 @@
 //!   recorded signal over time, which num-dual cannot reach through the filter; fitted by
 //!   Brent's method (argmin) on the training simulation error with the nominal parameters at
 //!   their identified values; the joint fit alternates it with the nominal identification;
+//! - **both** (`load_transfer_longitudinal`: `h_cg` and the suspension's lag `tau_susp`, the
+//!   plant's load transfer following the ground forces through a first-order lag): the model
+//!   parameters by Levenberg–Marquardt, alternated with the time constant by Brent's method;
 //! - **profiles** (`road_grade`, `road_bank`): `theta(s)`, `phi(s)` as periodic piecewise-linear
 //!   functions on knots every `knot_spacing_m`; the one-step prediction error (no
 //!   differentiated data) is linear in `sin theta` (`-g sin theta` in `vx'`) and `sin phi`
 //!   (`g sin phi` in `vy'` and the bank's share of the load) to first order, so the knots are a
-//!   Gauss–Newton least-squares solution (faer) with a small second-difference penalty; the
-//!   chosen profile is kept while the nominal parameters are refitted.
+//!   Gauss–Newton least-squares solution (faer) with a small second-difference penalty. The
+//!   profile is then made sparse: only knots at least 3 standard errors from zero are kept and
+//!   fitted again, the rest are flat road, and the score pays for the kept knots only (a bank
+//!   on a few corners is a few parameters, not one per knot of the lap). The chosen profile is
+//!   kept while the nominal parameters are refitted.
 
 use serde::{Deserialize, Serialize};
 
@@ -59,6 +65,17 @@ pub enum Kind {
     },
     /// A profile along the track: `0` grade (in `vx'`), `1` bank (in `vy'`).
     Profile(usize),
+    /// Model parameters and a time constant in `[lo, hi]` on a signal they act through (the
+    /// load transfer's height and its suspension lag); the lower bound stands for no
+    /// measurable lag (quasi-static).
+    ParamsAndSignal {
+        /// The model parameters.
+        ids: Vec<ParamId>,
+        /// Lower bound of the time constant.
+        lo: f64,
+        /// Upper bound.
+        hi: f64,
+    },
 }
 
 impl Effect {
@@ -152,7 +169,13 @@ impl Effect {
             Self::AeroDownforce => Kind::Params(vec![ClA, AeroBalanceFront]),
             Self::AeroDrag => Kind::Params(vec![Cxw]),
             Self::RollingResistance => Kind::Params(vec![Rx]),
-            Self::LoadTransferLongitudinal => Kind::Params(vec![HCg]),
+            // Pitch response of a race car's suspension: 0 (stiff, quasi-static) to a few
+            // hundred ms.
+            Self::LoadTransferLongitudinal => Kind::ParamsAndSignal {
+                ids: vec![HCg],
+                lo: 0.005,
+                hi: 0.5,
+            },
             Self::TireLoadSensitivity => Kind::Params(vec![KLoad]),
             Self::CombinedSlip => Kind::Params(vec![EllipseExponent]),
             Self::SteeringOffset => Kind::Params(vec![SteerOffset]),
@@ -193,7 +216,10 @@ impl Effect {
                 e.rolling_resistance = Some(RollingResistance { rx: v.rx_n() })
             }
             Self::LoadTransferLongitudinal => {
-                e.load_transfer_longitudinal = Some(LoadTransferLongitudinal { h_cg: 0.25 })
+                e.load_transfer_longitudinal = Some(LoadTransferLongitudinal {
+                    h_cg: 0.25,
+                    tau_susp: 0.0,
+                })
             }
             Self::TireLoadSensitivity => {
                 e.tire_load_sensitivity = Some(TireLoadSensitivity {

@@ -1,7 +1,7 @@
 //! Equation-error residuals, effect signatures and open-loop replays of a vehicle on chosen
 //! rows of a lap table: the measurements every score of the diagnosis is made of.
 //!
-//! Signals that act over time (`steering_lag`, `tire_relaxation`) are filtered over whole
+//! Signals that act over time (`steering_lag`, `tire_relaxation`, a suspension lag) are filtered over whole
 //! contiguous segments (their history starts at the segment's first sample), then the chosen
 //! rows are evaluated: `r_i = xdot_i - f(x_i, u_i; theta)` for `vx, vy, yaw_rate`.
 
@@ -12,38 +12,23 @@ use crate::vehicle::{Model, signals};
 /// The fitted states: `vx, vy, yaw_rate`.
 pub const FIT_STATES: [&str; 3] = ["dvx", "dvy", "dyaw_rate"];
 
-/// Per-segment road, effective steer and relaxed slips.
+/// Per-segment road and the model's signals.
 struct SegmentSignals {
     road: SampledRoad,
-    steer: Vec<f64>,
-    slip: Option<Vec<[f64; 2]>>,
+    sig: signals::SegmentSignals,
 }
 
 fn segment_signals(data: &LapData, model: &Model, r: std::ops::Range<usize>) -> SegmentSignals {
-    let t = &data.t_s[r.clone()];
     let s: Vec<f64> = data.x[r.clone()].iter().map(|x| x[5]).collect();
     let road = SampledRoad::new(&s, &data.kappa_1_m[r.clone()], &data.grade_rad[r.clone()]);
-    let steer = match model.steering_lag {
-        Some((tau, delay)) => signals::lagged_steer(t, &data.steer_rad[r.clone()], tau, delay),
-        None => data.steer_rad[r.clone()].to_vec(),
-    };
-    let slip = model.relaxation_length_m.map(|sigma| {
-        let ss: Vec<[f64; 2]> = r
-            .clone()
-            .zip(&steer)
-            .map(|(i, &d)| {
-                let ue = Model::effective_inputs(
-                    &model.params,
-                    &data.x[i],
-                    &[d, data.accel_cmd_m_s2[i]],
-                );
-                Model::slip_angles(&model.params, &data.x[i], &ue[0])
-            })
-            .collect();
-        let vx: Vec<f64> = data.x[r.clone()].iter().map(|x| x[0]).collect();
-        signals::relaxed_slip(t, &ss, &vx, sigma)
-    });
-    SegmentSignals { road, steer, slip }
+    let sig = signals::segment_signals(
+        model,
+        &data.t_s[r.clone()],
+        &data.x[r.clone()],
+        &data.steer_rad[r.clone()],
+        &data.accel_cmd_m_s2[r.clone()],
+    );
+    SegmentSignals { road, sig }
 }
 
 /// The contiguous segments with at least one masked row, each with its signals.
@@ -68,13 +53,9 @@ pub fn model_derivatives(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f
             if !mask[i] {
                 continue;
             }
-            let u = [sig.steer[j], data.accel_cmd_m_s2[i]];
-            let f = match &sig.slip {
-                Some(sl) => {
-                    model.derivatives_with_slip(&model.params, &sig.road, &data.x[i], &u, sl[j])
-                }
-                None => model.derivatives(&model.params, &sig.road, &data.x[i], &u),
-            };
+            let u = sig.sig.input(j, data.accel_cmd_m_s2[i]);
+            let f =
+                model.derivatives_with(&model.params, &sig.road, &data.x[i], &u, sig.sig.row(j));
             out.push([f[0], f[1], f[2]]);
         }
     }
@@ -108,11 +89,20 @@ pub fn one_step_errors(data: &LapData, model: &Model, mask: &[bool]) -> Vec<(usi
             }
             let h = data.t_s[i + 1] - data.t_s[i];
             let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
-            let u = [sig.steer[i - r.start], data.accel_cmd_m_s2[i]];
+            let u = sig.sig.input(i - r.start, data.accel_cmd_m_s2[i]);
+            let row = sig.sig.row(i - r.start);
             let mut x = data.x[i];
-            let mut slip = sig.slip.as_ref().map(|s| s[i - r.start]);
+            let mut slip = row.slip_rad;
             for _ in 0..m {
-                (x, slip) = step(model, &sig.road, &x, slip, &u, h / m as f64);
+                (x, slip) = step(
+                    model,
+                    &sig.road,
+                    &x,
+                    slip,
+                    &u,
+                    row.ax_load_m_s2,
+                    h / m as f64,
+                );
             }
             // A diverged prediction stays in the list as non-finite errors, so that the lists
             // of two vehicles on the same rows pair up row by row.
@@ -217,9 +207,18 @@ pub fn replay(data: &LapData, model: &Model, rows: &[usize]) -> Option<ReplayRun
     for w in rows.windows(2) {
         let h = data.t_s[w[1]] - data.t_s[w[0]];
         let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
-        let u = [sig.steer[w[0] - seg.start], data.accel_cmd_m_s2[w[0]]];
+        let u = sig.sig.input(w[0] - seg.start, data.accel_cmd_m_s2[w[0]]);
+        let ax_load = sig.sig.row(w[0] - seg.start).ax_load_m_s2;
         for _ in 0..m {
-            x = rk4_step(model, &model.params, &sig.road, &x, &u, h / m as f64);
+            x = rk4_step(
+                model,
+                &model.params,
+                &sig.road,
+                &x,
+                &u,
+                ax_load,
+                h / m as f64,
+            );
         }
         if !x.iter().all(|v| v.is_finite()) || x[0] < 1.0 || x[4].abs() > 50.0 {
             break;
@@ -265,31 +264,46 @@ pub fn sim_residuals(
     mask: &[bool],
     horizon: usize,
 ) -> Vec<[f64; 3]> {
+    use rayon::prelude::*;
     let horizon = horizon.max(2);
-    let mut out = Vec::new();
-    for (r, sig) in masked_segments(data, model, mask) {
+    let segments: Vec<_> = masked_segments(data, model, mask).collect();
+    // Windows `(segment, start, end)` of consecutive masked rows.
+    let mut windows = Vec::new();
+    for (q, (r, _)) in segments.iter().enumerate() {
         let mut k = r.start;
         while k < r.end {
             if !mask[k] {
                 k += 1;
                 continue;
             }
-            // A window of consecutive masked rows.
             let start = k;
             let mut end = k + 1;
             while end < r.end && mask[end] && end - start < horizon {
                 end += 1;
             }
+            windows.push((q, start, end));
+            k = end;
+        }
+    }
+    // The windows are independent: one half per core (as sysid's passes, see its TASKS).
+    let per_task = windows.len().div_ceil(2).max(1);
+    let runs: Vec<Vec<[f64; 3]>> = windows
+        .par_iter()
+        .with_min_len(per_task)
+        .map(|&(q, start, end)| {
+            let (r, sig) = &segments[q];
+            let mut out = Vec::with_capacity(end - start);
             let mut x = data.x[start];
-            let mut slip = sig.slip.as_ref().map(|s| s[start - r.start]);
+            let mut slip = sig.sig.row(start - r.start).slip_rad;
             let mut ok = true;
             for i in start..end - 1 {
                 let h = data.t_s[i + 1] - data.t_s[i];
                 let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
                 // With a lag, `sig.steer` is already the mean road-wheel angle over the interval.
-                let u = [sig.steer[i - r.start], data.accel_cmd_m_s2[i]];
+                let u = sig.sig.input(i - r.start, data.accel_cmd_m_s2[i]);
+                let ax_load = sig.sig.row(i - r.start).ax_load_m_s2;
                 for _ in 0..m {
-                    (x, slip) = step(model, &sig.road, &x, slip, &u, h / m as f64);
+                    (x, slip) = step(model, &sig.road, &x, slip, &u, ax_load, h / m as f64);
                 }
                 if !x.iter().all(|v| v.is_finite()) || x[0] < 0.5 {
                     ok = false;
@@ -302,26 +316,29 @@ pub fn sim_residuals(
                     [10.0, 10.0, 10.0]
                 });
             }
-            k = end;
-        }
-    }
-    out
+            out
+        })
+        .collect();
+    runs.concat()
 }
 
-/// One RK4 step of the state and, with `tire_relaxation`, the two slip angles.
+/// One RK4 step of the state and, with `tire_relaxation`, the two slip angles (`ax_load`: the
+/// acceleration a lagged load transfer follows, held over the step).
 fn step(
     model: &Model,
     road: &SampledRoad,
     x: &[f64; 6],
     slip: Option<[f64; 2]>,
     u: &[f64; 2],
+    ax_load: Option<f64>,
     h: f64,
 ) -> ([f64; 6], Option<[f64; 2]>) {
     match (slip, model.relaxation_length_m) {
         (Some(a), Some(sigma)) => {
-            let (xn, an) = rk4_step_relaxed(model, &model.params, road, x, &a, sigma, u, h);
+            let (xn, an) =
+                rk4_step_relaxed(model, &model.params, road, x, &a, sigma, u, ax_load, h);
             (xn, Some(an))
         }
-        _ => (rk4_step(model, &model.params, road, x, u, h), None),
+        _ => (rk4_step(model, &model.params, road, x, u, ax_load, h), None),
     }
 }

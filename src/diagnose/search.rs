@@ -12,7 +12,10 @@ use super::effects::{Effect, Kind};
 use super::eval::{self, ReplayRun};
 use crate::residual::LapData;
 use crate::sysid::{self, Holdout, ParamId, ShootingConfig, SysidConfig};
-use crate::vehicle::{Model, Profile, RoadProfile, SteeringLag, TireRelaxation, VehicleParams};
+use crate::vehicle::{
+    LoadTransferLongitudinal, Model, Profile, RoadProfile, SteeringLag, TireRelaxation,
+    VehicleParams,
+};
 
 /// Settings of the diagnosis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -384,9 +387,28 @@ fn with_signal(base: &VehicleParams, effect: Effect, value: f64) -> VehicleParam
                 delay: 0.0,
             })
         }
+        Effect::LoadTransferLongitudinal => {
+            let h_cg = v
+                .effects
+                .load_transfer_longitudinal
+                .map_or(v.chassis.h_cg_m, |l| l.h_cg);
+            v.effects.load_transfer_longitudinal = Some(LoadTransferLongitudinal {
+                h_cg,
+                tau_susp: value,
+            })
+        }
         _ => v.effects.tire_relaxation = Some(TireRelaxation { sigma: value }),
     }
     v
+}
+
+/// Name and unit of a signal effect's time constant (or length).
+fn signal_name(effect: Effect) -> (&'static str, &'static str) {
+    match effect {
+        Effect::SteeringLag => ("tau_steer", "s"),
+        Effect::LoadTransferLongitudinal => ("tau_susp", "s"),
+        _ => ("sigma", "m"),
+    }
 }
 
 impl CostFunction for Scalar<'_, '_> {
@@ -404,6 +426,9 @@ const SIGNAL_STEFFENSEN_STEPS: usize = 3;
 
 /// Change of `ln theta` below which a signal's joint fit has settled.
 const SIGNAL_SETTLED: f64 = 0.005;
+
+/// Least number of standard errors from zero for a knot of a fitted profile to be kept.
+const PROFILE_KNOT_T: f64 = 3.0;
 
 /// Fits a signal time constant by Brent's method in `ln theta`; returns it with a
 /// Gauss–Newton-type standard error from the curvature of the cost.
@@ -428,7 +453,10 @@ fn fit_signal(
         w,
     };
     // Start of the bracket search at the geometric middle.
-    let res = Executor::new(problem, BrentOpt::new(lo.ln(), hi.ln()))
+    // To 1e-3 in `ln theta` (0.1 %, far below the standard errors): argmin's default absolute
+    // tolerance of 1e-5 takes several more simulations of the training laps.
+    let brent = BrentOpt::new(lo.ln(), hi.ln()).set_tolerance(f64::EPSILON.sqrt(), 1e-3);
+    let res = Executor::new(problem, brent)
         .configure(|s| s.param((lo * hi).sqrt().ln()).max_iters(60))
         .run()
         .map_err(|e| DiagnoseError::Sysid {
@@ -468,8 +496,9 @@ fn fit_signal(
 /// taken from one prediction with a small constant profile (for the
 /// bank it is less than `g h` in `vy`, as the tyres respond within the step). So the knots are
 /// the Gauss–Newton solution of `err_i = g_i sin(profile(s_i))` in the state the profile acts
-/// on, `s_i` the step's midpoint.
-fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64) {
+/// on, `s_i` the step's midpoint. Returns the sparse profile (see below), the mean standard
+/// error of its kept knots and their number.
+fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64, usize) {
     let length = ctx.config.track_length_m;
     let n = ((length / ctx.config.knot_spacing_m).round() as usize).max(3);
     let dk = length / n as f64;
@@ -524,6 +553,7 @@ fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64) 
         b[(i0, 0)] += w0 * ge;
         b[(i1, 0)] += w1 * ge;
     }
+    let a_data = a.clone();
     let lambda = 1e-3 * gg_sum / rows.len().max(1) as f64;
     for i in 0..n {
         let (im, ip) = ((i + n - 1) % n, (i + 1) % n);
@@ -534,31 +564,223 @@ fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64) 
             }
         }
     }
-    let x = {
-        use faer::linalg::solvers::Solve;
-        a.as_ref().llt(faer::Side::Lower).map_or_else(
-            |_| faer::Mat::<f64>::zeros(n, 1),
-            |llt| llt.solve(b.as_ref()),
-        )
+    use faer::linalg::solvers::Solve;
+    let Ok(llt) = a.as_ref().llt(faer::Side::Lower) else {
+        let zero = Profile {
+            length_m: length,
+            s_m: (0..n).map(|i| i as f64 * dk).collect(),
+            value_rad: vec![0.0; n],
+        };
+        return (zero, f64::NAN, 0);
     };
-    let values: Vec<f64> = (0..n)
-        .map(|i| x[(i, 0)].clamp(-0.99, 0.99).asin())
-        .collect();
-    let fit = Profile {
+    let x = llt.solve(b.as_ref());
+    let profile_of = |x: &dyn Fn(usize) -> f64| Profile {
         length_m: length,
         s_m: (0..n).map(|i| i as f64 * dk).collect(),
-        value_rad: values,
+        value_rad: (0..n).map(|i| x(i).clamp(-0.99, 0.99).asin()).collect(),
     };
-    // Standard error of a knot: residual variance over the knot's information.
-    let res_var = {
-        let sum: f64 = rows
-            .iter()
-            .map(|&(s, g, e)| (e - g * fit.eval(s).sin()).powi(2))
-            .sum();
-        sum / rows.len().saturating_sub(n).max(1) as f64
+    let dense = profile_of(&|i| x[(i, 0)]);
+    // Residual variance of the dense fit, inflated by the errors' autocorrelation time (the
+    // one-step errors of neighbouring samples are not independent).
+    let resid: Vec<[f64; 3]> = rows
+        .iter()
+        .map(|&(s, g, e)| [e - g * dense.eval(s).sin(), 0.0, 0.0])
+        .collect();
+    let tau = eval::autocorrelation_time(&resid)[0];
+    let res_var = tau * eval::sse(&resid)[0] / rows.len().saturating_sub(n).max(1) as f64;
+    // Sparse profile: a road is flat but where it is graded or banked (a bank is often a few
+    // corners of a lap), and each knot is a parameter the score pays for. Only the knots
+    // whose dense value is at least PROFILE_KNOT_T standard errors from zero are kept; the
+    // rest are zero and the kept ones are fitted again on the data alone.
+    let inv = llt.solve(faer::Mat::<f64>::identity(n, n).as_ref());
+    let se: Vec<f64> = (0..n).map(|i| (res_var * inv[(i, i)]).sqrt()).collect();
+    let kept: Vec<usize> = (0..n)
+        .filter(|&i| x[(i, 0)].abs() >= PROFILE_KNOT_T * se[i])
+        .collect();
+    let k = kept.len();
+    let mut values = vec![0.0; n];
+    if k > 0 {
+        let mut ak = faer::Mat::<f64>::zeros(k, k);
+        let mut bk = faer::Mat::<f64>::zeros(k, 1);
+        for (p, &i) in kept.iter().enumerate() {
+            bk[(p, 0)] = b[(i, 0)];
+            for (q, &j) in kept.iter().enumerate() {
+                ak[(p, q)] = a_data[(i, j)];
+            }
+            // A trace of ridge for a knot the laps hardly cover.
+            ak[(p, p)] += 1e-9 * lambda;
+        }
+        if let Ok(l) = ak.as_ref().llt(faer::Side::Lower) {
+            let xk = l.solve(bk.as_ref());
+            for (p, &i) in kept.iter().enumerate() {
+                values[i] = xk[(p, 0)];
+            }
+        }
+    }
+    let fit = profile_of(&|i| values[i]);
+    let se_kept = if k > 0 {
+        kept.iter().map(|&i| se[i]).sum::<f64>() / k as f64
+    } else {
+        f64::NAN
     };
-    let info_mean = (0..n).map(|i| a[(i, i)]).sum::<f64>() / n as f64;
-    (fit, (res_var / info_mean.max(1e-12)).sqrt())
+    (fit, se_kept, k)
+}
+
+/// The effect's own parameters of an identification (`ids`), with a note in `at_bound` when
+/// one is at a bound of its range.
+fn effect_params(
+    r: &sysid::SysidResult,
+    effect: Effect,
+    ids: &[ParamId],
+    at_bound: &mut Option<String>,
+) -> Vec<EffectParam> {
+    let mut params: Vec<EffectParam> = r
+        .parameters
+        .iter()
+        .filter(|p| ids.iter().any(|id| id.name() == p.name))
+        .map(|p| EffectParam {
+            name: p.name.clone(),
+            value: p.value,
+            std_err: p.std_err,
+            unit: p.unit.clone(),
+            fixed: false,
+        })
+        .collect();
+    if let (Effect::TireLoadSensitivity, Some(t)) =
+        (effect, r.vehicle.effects.tire_load_sensitivity)
+    {
+        params.push(EffectParam {
+            name: "track_width".into(),
+            value: t.track_width,
+            std_err: f64::NAN,
+            unit: "m".into(),
+            fixed: true,
+        });
+    }
+    if let Some(c) = params.iter_mut().find(|p| p.name == "cxw") {
+        c.unit = "kg/m".into();
+    }
+    // sysid gives no standard error for a parameter at its bound.
+    if let Some(p) = params.iter().find(|p| !p.fixed && !p.std_err.is_finite()) {
+        *at_bound = Some(format!(
+            "{} = {:.4} is at a bound of its range",
+            p.name, p.value
+        ));
+    }
+    params
+}
+
+/// A candidate with a time constant on a signal (`steering_lag`, `tire_relaxation`) and the
+/// model parameters `ids` acting through it (`load_transfer_longitudinal`).
+///
+/// The time constant is fitted by Brent's method with the parameters held; the joint fit is a
+/// fixed point: the parameters identified again with the
+/// time constant at its value, then the value fitted again on them (a lag held out of the
+/// nominal identification is partly absorbed by it, as a larger yaw inertia, and the value
+/// fitted on that base is too small). Plain alternation converges linearly (the error falls by
+/// about half per round for a lag), so each pair of rounds is extrapolated by Steffensen's
+/// method in `ln theta`.
+#[allow(clippy::too_many_arguments)]
+fn signal_candidate(
+    ctx: &Ctx,
+    base: &VehicleParams,
+    effect: Effect,
+    ids: &[ParamId],
+    lo: f64,
+    hi: f64,
+    joint: bool,
+    at_bound: &mut Option<String>,
+) -> Result<(VehicleParams, Vec<EffectParam>, usize), DiagnoseError> {
+    let mut free = if joint {
+        ctx.nominal_free.clone()
+    } else {
+        Vec::new()
+    };
+    free.extend(ids);
+    // With model parameters, they are identified first without the lag (quasi-static).
+    let mut last = None;
+    let mut b = base.clone();
+    if !ids.is_empty() {
+        let r = ctx.identify(
+            &effect.augment(base, ctx.p_start_w),
+            &free,
+            true,
+            effect.name(),
+        )?;
+        b = r.vehicle.clone();
+        last = Some(r);
+    }
+    let (mut theta, mut se) = fit_signal(ctx, &b, effect, lo, hi)?;
+    // Screening stops here, with the parameters fitted without the lag (every round screens
+    // every candidate, and each identification costs seconds); the joint fit finds the fixed
+    // point.
+    if joint {
+        let round = |theta: f64, b: &VehicleParams| {
+            let r = ctx.identify(&with_signal(b, effect, theta), &free, true, effect.name())?;
+            let (t, se) = fit_signal(ctx, &r.vehicle, effect, lo, hi)?;
+            Ok::<_, DiagnoseError>((t, se, r))
+        };
+        let mut start = theta;
+        for _ in 0..SIGNAL_STEFFENSEN_STEPS {
+            let (t1, s1, r1) = round(start, &b)?;
+            (theta, se, b) = (t1, s1, r1.vehicle.clone());
+            last = Some(r1);
+            let (l0, l1) = (start.ln(), t1.ln());
+            if (l1 - l0).abs() < SIGNAL_SETTLED {
+                break;
+            }
+            let (t2, s2, r2) = round(t1, &b)?;
+            (theta, se, b) = (t2, s2, r2.vehicle.clone());
+            last = Some(r2);
+            let l2 = t2.ln();
+            if (l2 - l1).abs() < SIGNAL_SETTLED {
+                break;
+            }
+            let den = l2 - 2.0 * l1 + l0;
+            let next = if den.abs() > 1e-12 {
+                l0 - (l1 - l0).powi(2) / den
+            } else {
+                l2
+            };
+            start = next.clamp(lo.ln(), hi.ln()).exp();
+        }
+    }
+    let mut params = match &last {
+        Some(r) if !ids.is_empty() => effect_params(r, effect, ids, at_bound),
+        _ => Vec::new(),
+    };
+    let (name, unit) = signal_name(effect);
+    // Within 1 % of either end of the range: the optimum is the range's edge, not a measured
+    // value, except that a lag on the model parameters' signal below the lower end is no
+    // measurable lag: the quasi-static model.
+    let quasi_static = !ids.is_empty() && theta < lo * 1.01;
+    if quasi_static {
+        (theta, se) = (0.0, f64::NAN);
+    } else if theta < lo * 1.01 || theta > hi / 1.01 {
+        *at_bound = Some(format!(
+            "{name} = {theta:.4} is at a bound of its range [{lo}, {hi}]"
+        ));
+    }
+    let v = with_signal(&b, effect, theta);
+    params.push(EffectParam {
+        name: name.into(),
+        value: theta,
+        std_err: se,
+        unit: unit.into(),
+        fixed: false,
+    });
+    if effect == Effect::SteeringLag {
+        // A 20 Hz log cannot separate a pure delay from a lag of the same mean delay: the
+        // delay is held at 0 and `tau_steer` carries the whole mean delay.
+        params.push(EffectParam {
+            name: "delay".into(),
+            value: 0.0,
+            std_err: f64::NAN,
+            unit: "s".into(),
+            fixed: true,
+        });
+    }
+    Ok((v, params, ids.len() + 1))
 }
 
 /// Fits one candidate on the training laps and scores it on the held-out lap.
@@ -579,116 +801,17 @@ fn fit_candidate(
             let mut free = if joint { nominal.clone() } else { Vec::new() };
             free.extend(&ids);
             let r = ctx.identify(&start, &free, true, effect.name())?;
-            let mut params: Vec<EffectParam> = r
-                .parameters
-                .iter()
-                .filter(|p| ids.iter().any(|id| id.name() == p.name))
-                .map(|p| EffectParam {
-                    name: p.name.clone(),
-                    value: p.value,
-                    std_err: p.std_err,
-                    unit: p.unit.clone(),
-                    fixed: false,
-                })
-                .collect();
-            if let (Effect::TireLoadSensitivity, Some(t)) =
-                (effect, r.vehicle.effects.tire_load_sensitivity)
-            {
-                params.push(EffectParam {
-                    name: "track_width".into(),
-                    value: t.track_width,
-                    std_err: f64::NAN,
-                    unit: "m".into(),
-                    fixed: true,
-                });
-            }
-            if let Some(c) = params.iter_mut().find(|p| p.name == "cxw") {
-                c.unit = "kg/m".into();
-            }
-            // sysid gives no standard error for a parameter at its bound.
-            if let Some(p) = params.iter().find(|p| !p.fixed && !p.std_err.is_finite()) {
-                at_bound = Some(format!(
-                    "{} = {:.4} is at a bound of its range",
-                    p.name, p.value
-                ));
-            }
+            let params = effect_params(&r, effect, &ids, &mut at_bound);
             (r.vehicle, params, ids.len())
         }
         Kind::Signal { lo, hi } => {
-            let (mut theta, mut se) = fit_signal(ctx, base, effect, lo, hi)?;
-            // The joint fit is a fixed point: the nominal parameters identified again with
-            // the effect at its value, then the value fitted again on them (a lag held out of
-            // the nominal identification is partly absorbed by it, as a larger yaw inertia,
-            // and the value fitted on that base is too small). Plain alternation converges
-            // linearly (the error falls by about half per round for a lag), so each pair of
-            // rounds is extrapolated by Steffensen's method in `ln theta`.
-            let mut b = base.clone();
-            if joint && !nominal.is_empty() {
-                let round = |theta: f64, b: &VehicleParams| {
-                    let r =
-                        ctx.identify(&with_signal(b, effect, theta), nominal, true, effect.name())?;
-                    let (t, se) = fit_signal(ctx, &r.vehicle, effect, lo, hi)?;
-                    Ok::<_, DiagnoseError>((t, se, r.vehicle))
-                };
-                let mut start = theta;
-                for _ in 0..SIGNAL_STEFFENSEN_STEPS {
-                    let (t1, s1, b1) = round(start, &b)?;
-                    (theta, se, b) = (t1, s1, b1);
-                    let (l0, l1) = (start.ln(), t1.ln());
-                    if (l1 - l0).abs() < SIGNAL_SETTLED {
-                        break;
-                    }
-                    let (t2, s2, b2) = round(t1, &b)?;
-                    (theta, se, b) = (t2, s2, b2);
-                    let l2 = t2.ln();
-                    if (l2 - l1).abs() < SIGNAL_SETTLED {
-                        break;
-                    }
-                    let den = l2 - 2.0 * l1 + l0;
-                    let next = if den.abs() > 1e-12 {
-                        l0 - (l1 - l0).powi(2) / den
-                    } else {
-                        l2
-                    };
-                    start = next.clamp(lo.ln(), hi.ln()).exp();
-                }
-            }
-            let base = &b;
-            // Within 1 % of either end of the range: the optimum is the range's edge, not a
-            // measured value.
-            let (name, unit) = if effect == Effect::SteeringLag {
-                ("tau_steer", "s")
-            } else {
-                ("sigma", "m")
-            };
-            if theta < lo * 1.01 || theta > hi / 1.01 {
-                at_bound = Some(format!(
-                    "{name} = {theta:.4} is at a bound of its range [{lo}, {hi}]"
-                ));
-            }
-            let v = with_signal(base, effect, theta);
-            let mut params = vec![EffectParam {
-                name: name.into(),
-                value: theta,
-                std_err: se,
-                unit: unit.into(),
-                fixed: false,
-            }];
-            if effect == Effect::SteeringLag {
-                // A 20 Hz log cannot separate a pure delay from a lag of the same mean delay:
-                // the delay is held at 0 and `tau_steer` carries the whole mean delay.
-                params.push(EffectParam {
-                    name: "delay".into(),
-                    value: 0.0,
-                    std_err: f64::NAN,
-                    unit: "s".into(),
-                    fixed: true,
-                });
-            }
-            (v, params, 1)
+            signal_candidate(ctx, base, effect, &[], lo, hi, joint, &mut at_bound)?
+        }
+        Kind::ParamsAndSignal { ids, lo, hi } => {
+            signal_candidate(ctx, base, effect, &ids, lo, hi, joint, &mut at_bound)?
         }
         Kind::Profile(which) => {
-            let (profile, se) = fit_profile(ctx, base, which);
+            let (profile, se, knots) = fit_profile(ctx, base, which);
             let mut v = base.clone();
             let rp = Some(RoadProfile {
                 profile: profile.clone(),
@@ -722,8 +845,15 @@ fn fit_candidate(
                     unit: "rad".into(),
                     fixed: false,
                 },
+                EffectParam {
+                    name: format!("{nm}_knots"),
+                    value: knots as f64,
+                    std_err: f64::NAN,
+                    unit: "1".into(),
+                    fixed: true,
+                },
             ];
-            (v, params, vals.len())
+            (v, params, knots)
         }
     };
     let cand = ctx.held(&vehicle);

@@ -54,7 +54,7 @@ use num_dual::{Dual2SVec64, DualNum, DualSVec64, hessian, jacobian};
 use super::grid::Grid;
 use super::limits::PlanVehicle;
 use super::sqp::{HessianBlock, Jacobians, Nlp, Values};
-use crate::vehicle::{ConstantRoad, ModelParams};
+use crate::vehicle::{ConstantRoad, ModelParams, RowSignals};
 
 /// States per stage.
 pub const NX: usize = 5;
@@ -248,7 +248,7 @@ impl<'a> TimeProblem<'a> {
         };
         let x = [z[0], z[1], z[2], z[3], z[4], T::from(self.grid.s_m[k])];
         let u = [z[5], z[6]];
-        let out = self.pv.model.evaluate(p, &road, &x, &u, None);
+        let out = self.pv.model.evaluate(p, &road, &x, &u, RowSignals::NONE);
         let f = out.xdot;
         let sdot = f[5];
         let tau = sdot.recip();

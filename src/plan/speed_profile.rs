@@ -146,7 +146,7 @@ pub fn drivable(pv: &PlanVehicle, ss: &SteadyState) -> bool {
         &ConstantRoad::default(),
         &x,
         &[ss.steer, ss.a_x],
-        None,
+        crate::vehicle::RowSignals::NONE,
     );
     let [delta, ax] = out.u_eff;
     let axt = ax - out.fy_n[0] * delta.sin() / pv.mass_kg;

@@ -175,11 +175,11 @@ fn interp_at(t: &[f64], tq: f64, tol: f64) -> Option<(usize, f64)> {
 
 /// Computes the planning and MPC residuals of every usable row.
 ///
-/// `f` is the vehicle's nominal model with its augmentations; `steering_lag` and
-/// `tire_relaxation` (which act on signals over time) filter the recorded steer and the slip
-/// angles per segment before `f` is evaluated. The MPC target uses the same lagged steer as
-/// input, and steady-state slip in its linearisation (the Euler step the MPC uses has no slip
-/// state).
+/// `f` is the vehicle's nominal model with its augmentations; `steering_lag`,
+/// `tire_relaxation` and the suspension lag of the load transfer (which act on signals over
+/// time) filter the recorded steer, the slip angles and the acceleration per segment before
+/// `f` is evaluated. The MPC target uses the same lagged steer as input, and steady-state slip
+/// and load transfer in its linearisation (the Euler step the MPC uses has no such state).
 pub fn compute(
     data: &LapData,
     model: &Model,
@@ -215,6 +215,10 @@ pub fn compute(
     if model.relaxation_length_m.is_some() {
         diag.effects.push("tire_relaxation".into());
     }
+    if model.load_transfer_tau_s.is_some() {
+        diag.effects
+            .push("load_transfer_longitudinal.tau_susp".into());
+    }
 
     let has_pedal = data.pedal.is_some();
     let mut feature_names: Vec<&str> = vec!["vx", "vy", "yaw_rate", "steer", "accel_cmd"];
@@ -241,23 +245,8 @@ pub fn compute(
             &data.kappa_1_m[r.clone()],
             &data.grade_rad[r.clone()],
         );
-        let steer_eff = match model.steering_lag {
-            Some((tau, delay)) => signals::lagged_steer(t, steer, tau, delay),
-            None => steer.to_vec(),
-        };
-        let u: Vec<[f64; 2]> = steer_eff.iter().zip(ax).map(|(&d, &a)| [d, a]).collect();
-        let slip = model.relaxation_length_m.map(|sigma| {
-            let ss: Vec<[f64; 2]> = x
-                .iter()
-                .zip(&u)
-                .map(|(xi, ui)| {
-                    let ue = Model::effective_inputs(&model.params, xi, ui);
-                    Model::slip_angles(&model.params, xi, &ue[0])
-                })
-                .collect();
-            let vx: Vec<f64> = x.iter().map(|v| v[0]).collect();
-            signals::relaxed_slip(t, &ss, &vx, sigma)
-        });
+        let sig = signals::segment_signals(model, t, x, steer, ax);
+        let u: Vec<[f64; 2]> = (0..t.len()).map(|k| sig.input(k, ax[k])).collect();
         let steer_rate = time_derivative(t, steer);
         let accel_rate = time_derivative(t, ax);
         let pedal = data.pedal.as_ref().map(|p| &p[r.clone()]);
@@ -292,10 +281,7 @@ pub fn compute(
                 diag.rows_slow += 1;
                 continue;
             }
-            let f = match &slip {
-                Some(sl) => model.derivatives_with_slip(&model.params, &road, &x[k], &u[k], sl[k]),
-                None => model.f(&road, &x[k], &u[k]),
-            };
+            let f = model.derivatives_with(&model.params, &road, &x[k], &u[k], sig.row(k));
             let lin = model.linearize_euler(&road, &x_bar, &u_bar, dt);
             let xk = nalgebra::SVector::<f64, 6>::from_column_slice(&x[k]);
             let uk = nalgebra::SVector::<f64, 2>::from_column_slice(&u[k]);

@@ -15,7 +15,7 @@ use super::problem::{
     EquationError, FitData, FitRow, MultipleShooting, params_at, rk4_step, shooting_windows,
 };
 use crate::residual::{LapData, SampledRoad};
-use crate::vehicle::{G_M_S2, Model, ModelParams, VehicleParams, signals};
+use crate::vehicle::{G_M_S2, Model, ModelParams, RowSignals, VehicleParams, signals};
 
 /// Shooting windows `(first row, rows)`.
 type Windows = Vec<(usize, usize)>;
@@ -317,12 +317,12 @@ fn raise_friction_start(scaled: &mut [Scaled], need: f64, warnings: &mut Vec<Str
     }
 }
 
-/// Per-segment model inputs (lagged steer) and relaxed slips over the whole table.
+/// Per-segment roads, and the model inputs (lagged steer) and signals over the whole table.
 struct Signals {
     roads: Vec<SampledRoad>,
     road_of_row: Vec<usize>,
     u: Vec<[f64; 2]>,
-    slip: Option<Vec<[f64; 2]>>,
+    row: Vec<RowSignals<f64>>,
 }
 
 fn signals_of(data: &LapData, model: &Model) -> Signals {
@@ -330,41 +330,26 @@ fn signals_of(data: &LapData, model: &Model) -> Signals {
         roads: Vec::new(),
         road_of_row: vec![0; data.len()],
         u: vec![[0.0; 2]; data.len()],
-        slip: model
-            .relaxation_length_m
-            .map(|_| vec![[0.0; 2]; data.len()]),
+        row: vec![RowSignals::NONE; data.len()],
     };
     for (k, r) in data.segment_ranges().into_iter().enumerate() {
-        let t = &data.t_s[r.clone()];
         let s: Vec<f64> = data.x[r.clone()].iter().map(|x| x[5]).collect();
         out.roads.push(SampledRoad::new(
             &s,
             &data.kappa_1_m[r.clone()],
             &data.grade_rad[r.clone()],
         ));
-        let steer = match model.steering_lag {
-            Some((tau, delay)) => signals::lagged_steer(t, &data.steer_rad[r.clone()], tau, delay),
-            None => data.steer_rad[r.clone()].to_vec(),
-        };
-        for (j, i) in r.clone().enumerate() {
+        let sig = signals::segment_signals(
+            model,
+            &data.t_s[r.clone()],
+            &data.x[r.clone()],
+            &data.steer_rad[r.clone()],
+            &data.accel_cmd_m_s2[r.clone()],
+        );
+        for (j, i) in r.enumerate() {
             out.road_of_row[i] = k;
-            out.u[i] = [steer[j], data.accel_cmd_m_s2[i]];
-        }
-        if let (Some(sigma), Some(slip)) = (model.relaxation_length_m, out.slip.as_mut()) {
-            let ss: Vec<[f64; 2]> = r
-                .clone()
-                .map(|i| {
-                    let ue = Model::effective_inputs(&model.params, &data.x[i], &out.u[i]);
-                    Model::slip_angles(&model.params, &data.x[i], &ue[0])
-                })
-                .collect();
-            let vx: Vec<f64> = data.x[r.clone()].iter().map(|x| x[0]).collect();
-            for (j, a) in signals::relaxed_slip(t, &ss, &vx, sigma)
-                .into_iter()
-                .enumerate()
-            {
-                slip[r.start + j] = a;
-            }
+            out.u[i] = sig.input(j, data.accel_cmd_m_s2[i]);
+            out.row[i] = sig.row(j);
         }
     }
     out
@@ -380,7 +365,7 @@ fn fit_data(data: &LapData, sig: &Signals, rows: &[usize]) -> FitData {
             x: data.x[i],
             u: sig.u[i],
             xdot: data.xdot[i],
-            slip: sig.slip.as_ref().map(|s| s[i]),
+            signals: sig.row[i],
             next_contiguous: rows
                 .get(k + 1)
                 .is_some_and(|&j| j == i + 1 && data.segment[j] == data.segment[i]),
@@ -508,7 +493,8 @@ fn replay_run(
         let h = data.t_s[w[1]] - data.t_s[w[0]];
         let m = (h / super::problem::MAX_RK4_STEP_S).ceil().max(1.0) as usize;
         for _ in 0..m {
-            x = rk4_step(model, p, road, &x, &sig.u[w[0]], h / m as f64);
+            let ax_load = sig.row[w[0]].ax_load_m_s2;
+            x = rk4_step(model, p, road, &x, &sig.u[w[0]], ax_load, h / m as f64);
         }
         // Off the road, stopped or diverged: the replay ends here.
         if !x.iter().all(|v| v.is_finite()) || x[0] < 1.0 || x[4].abs() > 50.0 {

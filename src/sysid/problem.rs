@@ -22,7 +22,7 @@ use rayon::prelude::*;
 use super::lm::LeastSquares;
 use super::params::{Scaled, with_values};
 use crate::residual::SampledRoad;
-use crate::vehicle::{Model, ModelParams};
+use crate::vehicle::{Model, ModelParams, RowSignals};
 
 /// Parallel tasks per pass over the samples or windows: one per core.
 ///
@@ -51,8 +51,9 @@ pub struct FitRow {
     pub u: [f64; 2],
     /// Measured derivative.
     pub xdot: [f64; 6],
-    /// Relaxed slip angles when `tire_relaxation` is present.
-    pub slip: Option<[f64; 2]>,
+    /// Signals of the augmentations that act over time: relaxed slip angles with
+    /// `tire_relaxation`, the lagged acceleration of a lagged load transfer.
+    pub signals: RowSignals<f64>,
     /// Whether the next row is the next sample of the same segment.
     pub next_contiguous: bool,
 }
@@ -96,10 +97,11 @@ fn eval_row<T: DualNum<f64>>(
 ) -> [T; 6] {
     let x = lift_x::<T>(&row.x);
     let u = [T::from(row.u[0]), T::from(row.u[1])];
-    match row.slip {
-        Some(s) => model.derivatives_with_slip(p, road, &x, &u, [T::from(s[0]), T::from(s[1])]),
-        None => model.derivatives(p, road, &x, &u),
-    }
+    let sig = RowSignals {
+        slip_rad: row.signals.slip_rad.map(|s| [T::from(s[0]), T::from(s[1])]),
+        ax_load_m_s2: row.signals.ax_load_m_s2.map(T::from),
+    };
+    model.derivatives_with(p, road, &x, &u, sig)
 }
 
 /// Normal-equation accumulator.
@@ -259,16 +261,26 @@ fn rk4<T: DualNum<f64>, const N: usize>(
     })
 }
 
-/// RK4 step of the model with input held, generic over dual numbers.
+/// RK4 step of the model with the input held (and, with a lagged load transfer, the
+/// acceleration it follows, `ax_load`), generic over dual numbers.
 pub fn rk4_step<T: DualNum<f64>>(
     model: &Model,
     p: &ModelParams<T>,
     road: &SampledRoad,
     x: &[T; 6],
     u: &[T; 2],
+    ax_load: Option<f64>,
     h: f64,
 ) -> [T; 6] {
-    rk4(|z: &[T; 6]| model.derivatives(p, road, z, u), x, h)
+    let sig = RowSignals {
+        slip_rad: None,
+        ax_load_m_s2: ax_load.map(T::from),
+    };
+    rk4(
+        |z: &[T; 6]| model.derivatives_with(p, road, z, u, sig.clone()),
+        x,
+        h,
+    )
 }
 
 /// One RK4 step of the state and the two slip angles of `tire_relaxation`,
@@ -282,12 +294,17 @@ pub fn rk4_step_relaxed<T: DualNum<f64>>(
     slip: &[T; 2],
     sigma_m: f64,
     u: &[T; 2],
+    ax_load: Option<f64>,
     h: f64,
 ) -> ([T; 6], [T; 2]) {
     let f = |z: &[T; 8]| -> [T; 8] {
         let xs: [T; 6] = std::array::from_fn(|i| z[i].clone());
         let al = [z[6].clone(), z[7].clone()];
-        let d = model.derivatives_with_slip(p, road, &xs, u, al.clone());
+        let sig = RowSignals {
+            slip_rad: Some(al.clone()),
+            ax_load_m_s2: ax_load.map(T::from),
+        };
+        let d = model.derivatives_with(p, road, &xs, u, sig);
         let ue = Model::effective_inputs(p, &xs, u);
         let ss = Model::slip_angles(p, &xs, &ue[0]);
         let v = if xs[0].re() < 0.5 {
@@ -363,12 +380,13 @@ impl MultipleShooting<'_> {
         let mut x = lift_x::<T>(&rows[0].x);
         // With `tire_relaxation`, the slip angles are states too, starting at the relaxed slip
         // of the recorded signals.
-        let relax = self.model.relaxation_length_m.zip(rows[0].slip);
+        let relax = self.model.relaxation_length_m.zip(rows[0].signals.slip_rad);
         let mut slip = relax.map(|(_, a)| [T::from(a[0]), T::from(a[1])]);
         let mut out = Vec::with_capacity(len);
         out.push(x.clone());
         for k in 0..len - 1 {
             let u = [T::from(rows[k].u[0]), T::from(rows[k].u[1])];
+            let ax_load = rows[k].signals.ax_load_m_s2;
             let h = rows[k + 1].t_s - rows[k].t_s;
             // RK4 sub-steps of at most 10 ms: at a 50 ms sample step the integration error
             // would otherwise bias the fit (by ~0.1 % in the tyre coefficients).
@@ -376,11 +394,20 @@ impl MultipleShooting<'_> {
             for _ in 0..m {
                 match (relax, &slip) {
                     (Some((sigma, _)), Some(a)) => {
-                        let (xn, an) =
-                            rk4_step_relaxed(self.model, p, road, &x, a, sigma, &u, h / m as f64);
+                        let (xn, an) = rk4_step_relaxed(
+                            self.model,
+                            p,
+                            road,
+                            &x,
+                            a,
+                            sigma,
+                            &u,
+                            ax_load,
+                            h / m as f64,
+                        );
                         (x, slip) = (xn, Some(an));
                     }
-                    _ => x = rk4_step(self.model, p, road, &x, &u, h / m as f64),
+                    _ => x = rk4_step(self.model, p, road, &x, &u, ax_load, h / m as f64),
                 }
             }
             out.push(x.clone());
@@ -493,7 +520,7 @@ mod tests {
                 ],
                 u: [0.03 + 0.001 * k as f64, 1.0],
                 xdot: [0.5, 0.1, -0.05, 0.0, 0.0, 30.0],
-                slip: None,
+                signals: RowSignals::NONE,
                 next_contiguous: true,
             });
         }

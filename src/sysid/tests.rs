@@ -264,6 +264,7 @@ fn straight_line(v: &VehicleParams) -> LapData {
                 &crate::residual::SampledRoad::new(&[0.0], &[0.0], &[0.0]),
                 &x,
                 &u,
+                None,
                 dt / 10.0,
             );
         }

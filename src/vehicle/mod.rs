@@ -15,7 +15,7 @@ pub mod signals;
 pub use error::VehicleError;
 pub use linearize::Linearization;
 pub use model::{
-    ConstantRoad, Model, ModelOutput, ModelParams, Road, STATE_NAMES, TireParams, idx,
+    ConstantRoad, Model, ModelOutput, ModelParams, Road, RowSignals, STATE_NAMES, TireParams, idx,
 };
 pub use params::*;
 

@@ -25,7 +25,8 @@
 //! `load_transfer_longitudinal` moves `m a h_cg / L` from the front to the rear axle, with
 //! `a = a_x - R_x/m` (the ground forces per mass: the pitch moment about the CoG comes from the
 //! forces at the contact patches, while drag acts near the CoG's height and adds none, as in
-//! the plant; a quasi-static approximation); `tire_load_sensitivity` splits each axle into two wheels with the lateral
+//! the plant), quasi-static or, with `tau_susp > 0`, following `a_x` through the
+//! suspension's first-order lag (as the plant's pitch does); `tire_load_sensitivity` splits each axle into two wheels with the lateral
 //! transfer `m a_y h_cg / t_w` (shared by the axles like the static load, `a_y ~ vx yaw_rate`)
 //! and lowers each wheel's friction `mu = mu0 (1 - k (F_z - F_z0) / F_z0)`; `combined_slip` scales
 //! the lateral force by `(1 - (|F_x| / (mu F_z))^n)^(1/n)` with the drive force on the rear axle and
@@ -35,9 +36,11 @@
 //! `steering_offset` adds to the recorded steer; `aero_drag` and `rolling_resistance` replace
 //! `c_xw` and `R_x`; `road_grade` and `road_bank` supply `theta(s)` and a lateral gravity term
 //! `g sin(phi(s))` in `vy'`, the bank also the load `m (g cos phi + vx r tan phi)` (before
-//! downforce). `steering_lag` and `tire_relaxation` act on signals over time (the
-//! steer history, the slip angles), so [`Model::derivatives_with_slip`] takes relaxed slip angles
-//! from the caller and [`super::signals`] filters recorded series.
+//! downforce). `steering_lag`, `tire_relaxation` and a suspension lag of the longitudinal load
+//! transfer (`tau_susp`) act on signals over time (the steer history, the slip angles, the
+//! acceleration history), so [`Model::derivatives_with`] takes [`RowSignals`] (relaxed slip
+//! angles, the lagged acceleration of the load transfer) from the caller and
+//! [`super::signals`] filters recorded series.
 
 use num_dual::DualNum;
 
@@ -224,6 +227,27 @@ impl ModelParams<f64> {
     }
 }
 
+/// The values that augmentations acting over time give one evaluation (from
+/// [`super::signals`], or states of a simulation); `None` where the model has no such
+/// augmentation, and then the evaluation uses the instantaneous value.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RowSignals<T> {
+    /// Relaxed slip angles `[front, rear]` (rad), replacing the steady-state ones
+    /// (`tire_relaxation`).
+    pub slip_rad: Option<[T; 2]>,
+    /// Acceleration the longitudinal load transfer follows (m/s^2): the effective `a_x`
+    /// through the suspension's lag (`load_transfer_longitudinal.tau_susp`).
+    pub ax_load_m_s2: Option<T>,
+}
+
+impl<T> RowSignals<T> {
+    /// No signals: every augmentation acts on the instantaneous values.
+    pub const NONE: Self = Self {
+        slip_rad: None,
+        ax_load_m_s2: None,
+    };
+}
+
 /// Forces and slips behind one evaluation (for diagnostics and plots).
 #[derive(Debug, Clone)]
 pub struct ModelOutput<T> {
@@ -256,6 +280,9 @@ pub struct Model {
     pub steering_lag: Option<(f64, f64)>,
     /// `tire_relaxation` length (m), applied to signals by [`super::signals`].
     pub relaxation_length_m: Option<f64>,
+    /// `load_transfer_longitudinal.tau_susp` (s) when positive, applied to the acceleration
+    /// signal by [`super::signals`].
+    pub load_transfer_tau_s: Option<f64>,
 }
 
 impl Model {
@@ -269,6 +296,11 @@ impl Model {
             bank_profile: v.effects.road_bank.as_ref().map(|r| r.profile.clone()),
             steering_lag: v.effects.steering_lag.map(|l| (l.tau_steer, l.delay)),
             relaxation_length_m: v.effects.tire_relaxation.map(|r| r.sigma),
+            load_transfer_tau_s: v
+                .effects
+                .load_transfer_longitudinal
+                .map(|l| l.tau_susp)
+                .filter(|&t| t > 0.0),
         }
     }
 
@@ -317,19 +349,20 @@ impl Model {
         x: &[T; 6],
         u: &[T; 2],
     ) -> [T; 6] {
-        self.evaluate(p, road, x, u, None).xdot
+        self.evaluate(p, road, x, u, RowSignals::NONE).xdot
     }
 
-    /// State derivative with the slip angles given (e.g. relaxed by `tire_relaxation`).
-    pub fn derivatives_with_slip<T: DualNum<f64>, R: Road>(
+    /// State derivative with the signals of the augmentations that act over time (relaxed
+    /// slip angles, the lagged acceleration of the load transfer).
+    pub fn derivatives_with<T: DualNum<f64>, R: Road>(
         &self,
         p: &ModelParams<T>,
         road: &R,
         x: &[T; 6],
         u: &[T; 2],
-        slip: [T; 2],
+        signals: RowSignals<T>,
     ) -> [T; 6] {
-        self.evaluate(p, road, x, u, Some(slip)).xdot
+        self.evaluate(p, road, x, u, signals).xdot
     }
 
     /// Full evaluation: derivative, forces, slips and loads.
@@ -339,14 +372,16 @@ impl Model {
         road: &R,
         x: &[T; 6],
         u: &[T; 2],
-        slip: Option<[T; 2]>,
+        signals: RowSignals<T>,
     ) -> ModelOutput<T> {
         let g = G_M_S2;
         let [vx, vy, r, epsi, ey, s] = x.clone();
         let [delta, ax] = Self::effective_inputs(p, x, u);
         let m = p.mass_kg.clone();
         let l = p.lf_m.clone() + p.lr_m.clone();
-        let alpha = slip.unwrap_or_else(|| Self::slip_angles(p, x, &delta));
+        let alpha = signals
+            .slip_rad
+            .unwrap_or_else(|| Self::slip_angles(p, x, &delta));
 
         // Axle normal loads.
         let fz_static_f = m.clone() * g * p.lr_m.clone() / l.clone();
@@ -370,7 +405,10 @@ impl Model {
         }
         if let Some(h) = &p.load_transfer_h_m {
             // Ground forces only: drag acts near the CoG's height, so it adds no pitch moment.
-            let a_ground = ax.clone() - p.rx_n.clone() / m.clone();
+            // With a suspension lag the transfer follows the lagged acceleration (the lag of a
+            // constant resistance is itself).
+            let a = signals.ax_load_m_s2.unwrap_or_else(|| ax.clone());
+            let a_ground = a - p.rx_n.clone() / m.clone();
             let dfz = m.clone() * a_ground * h.clone() / l.clone();
             fzf -= dfz.clone();
             fzr += dfz;

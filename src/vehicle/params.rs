@@ -144,6 +144,10 @@ pub struct RollingResistance {
 pub struct LoadTransferLongitudinal {
     /// CoG height (m).
     pub h_cg: f64,
+    /// Time constant of the suspension's pitch response (s): the load transfer follows the
+    /// ground forces through a first-order lag. 0 (the default) is the quasi-static transfer.
+    #[serde(default)]
+    pub tau_susp: f64,
 }
 
 /// `tire_load_sensitivity`: peak friction falls as tyre load rises.
@@ -460,6 +464,13 @@ impl VehicleParams {
         }
         if let Some(a) = e.load_transfer_longitudinal {
             pos("effects.load_transfer_longitudinal.h_cg", a.h_cg)?;
+            if !(a.tau_susp.is_finite() && (0.0..=2.0).contains(&a.tau_susp)) {
+                bad(
+                    "effects.load_transfer_longitudinal.tau_susp",
+                    a.tau_susp,
+                    "a time constant in [0, 2] s (0: quasi-static)",
+                )?;
+            }
         }
         if let Some(a) = e.tire_load_sensitivity {
             if !(a.k_load.is_finite() && (0.0..1.0).contains(&a.k_load)) {

@@ -1,21 +1,26 @@
 //! Augmentations that act on signals over time rather than on one state: the `steering_lag`
 //! effect (the road-wheel angle follows the recorded command through a delay and a first-order
-//! lag) and `tire_relaxation` (the slip angle follows its steady-state value with the time
-//! constant `sigma / vx`). Both are exact discretisations of the first-order systems (the
-//! command held between samples, the steady-state slip linear between them), so they work on
-//! any sampling.
+//! lag), `tire_relaxation` (the slip angle follows its steady-state value with the time
+//! constant `sigma / vx`) and the suspension lag of `load_transfer_longitudinal` (the load
+//! transfer follows the acceleration through a first-order lag `tau_susp`). All are exact
+//! discretisations of the first-order systems (the command held between samples, the
+//! steady-state slip linear between them), so they work on any sampling.
+//! [`segment_signals`] applies a model's augmentations to one contiguous recorded segment.
 
-/// Road-wheel angle from a recorded steering command: a pure delay, then a first-order lag.
+use super::model::{Model, RowSignals};
+
+/// A held input through a pure delay, then a first-order lag: the road-wheel angle from a
+/// recorded steering command (`steering_lag`), or the acceleration the load transfer follows.
 ///
-/// The command is held from each sample to the next (zero-order hold, as ingest aligns it),
-/// and the value returned at sample `k` is the mean road-wheel angle over `[t_k, t_{k+1})`
+/// The input is held from each sample to the next (zero-order hold, as ingest aligns it),
+/// and the value returned at sample `k` is the mean lagged value over `[t_k, t_{k+1})`
 /// (the last sample uses the previous step), the interval over which the sample's input acts
-/// in an RK4 replay and the one over which the unlagged model applies `steer[k]`. So the lag
+/// in an RK4 replay and the one over which the unlagged model applies `u[k]`. So the lag
 /// tends continuously to the unlagged model as `tau, delay -> 0`; the lag state's value at the
-/// sample instant would instead tend to `steer[k-1]`, a whole sample of extra delay.
+/// sample instant would instead tend to `u[k-1]`, a whole sample of extra delay.
 ///
 /// `t_s` must increase. Before the first sample minus the delay, the first value is held.
-pub fn lagged_steer(t_s: &[f64], steer_rad: &[f64], tau_s: f64, delay_s: f64) -> Vec<f64> {
+pub fn lagged_input(t_s: &[f64], steer_rad: &[f64], tau_s: f64, delay_s: f64) -> Vec<f64> {
     assert_eq!(t_s.len(), steer_rad.len(), "time and steer lengths");
     let n = t_s.len();
     if n == 0 {
@@ -106,6 +111,80 @@ pub fn relaxed_slip(
     out
 }
 
+/// A model's signals over one contiguous segment of recorded samples.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SegmentSignals {
+    /// Steer the model sees (rad): the recorded one, or lagged by `steering_lag`.
+    pub steer_rad: Vec<f64>,
+    /// Relaxed slip angles (rad), with `tire_relaxation`.
+    pub slip_rad: Option<Vec<[f64; 2]>>,
+    /// Effective `a_x` through the suspension's lag (m/s^2), with a positive
+    /// `load_transfer_longitudinal.tau_susp`.
+    pub ax_load_m_s2: Option<Vec<f64>>,
+}
+
+impl SegmentSignals {
+    /// Sample `j`'s model input `[steer, a_x]` for the recorded `a_x`.
+    pub fn input(&self, j: usize, ax_m_s2: f64) -> [f64; 2] {
+        [self.steer_rad[j], ax_m_s2]
+    }
+
+    /// Sample `j`'s signals for one evaluation.
+    pub fn row(&self, j: usize) -> RowSignals<f64> {
+        RowSignals {
+            slip_rad: self.slip_rad.as_ref().map(|s| s[j]),
+            ax_load_m_s2: self.ax_load_m_s2.as_ref().map(|a| a[j]),
+        }
+    }
+}
+
+/// The signals of `model`'s augmentations that act over time, over one contiguous segment:
+/// times `t_s`, measured states `x`, recorded steer and `a_x` command. The history of each
+/// filter starts at the segment's first sample.
+pub fn segment_signals(
+    model: &Model,
+    t_s: &[f64],
+    x: &[[f64; 6]],
+    steer_rad: &[f64],
+    ax_m_s2: &[f64],
+) -> SegmentSignals {
+    assert_eq!(t_s.len(), x.len(), "time and state lengths");
+    assert_eq!(t_s.len(), ax_m_s2.len(), "time and a_x lengths");
+    let steer = match model.steering_lag {
+        Some((tau, delay)) => lagged_input(t_s, steer_rad, tau, delay),
+        None => steer_rad.to_vec(),
+    };
+    let needs_effective =
+        model.relaxation_length_m.is_some() || model.load_transfer_tau_s.is_some();
+    let effective: Vec<[f64; 2]> = if needs_effective {
+        x.iter()
+            .zip(steer.iter().zip(ax_m_s2))
+            .map(|(xi, (&d, &a))| Model::effective_inputs(&model.params, xi, &[d, a]))
+            .collect()
+    } else {
+        Vec::new()
+    };
+    let slip = model.relaxation_length_m.map(|sigma| {
+        let ss: Vec<[f64; 2]> = x
+            .iter()
+            .zip(&effective)
+            .map(|(xi, ue)| Model::slip_angles(&model.params, xi, &ue[0]))
+            .collect();
+        let vx: Vec<f64> = x.iter().map(|v| v[0]).collect();
+        relaxed_slip(t_s, &ss, &vx, sigma)
+    });
+    // The plant's suspension follows the ground forces, which the effective command sets.
+    let ax_load = model.load_transfer_tau_s.map(|tau| {
+        let a: Vec<f64> = effective.iter().map(|ue| ue[1]).collect();
+        lagged_input(t_s, &a, tau, 0.0)
+    });
+    SegmentSignals {
+        steer_rad: steer,
+        slip_rad: slip,
+        ax_load_m_s2: ax_load,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -119,7 +198,7 @@ mod tests {
             .map(|&x| if x >= 0.5 { 0.1 } else { 0.0 })
             .collect();
         let (tau, c) = (0.1f64, 0.1);
-        let y = lagged_steer(&t, &u, tau, 0.2);
+        let y = lagged_input(&t, &u, tau, 0.2);
         for (k, &tk) in t.iter().enumerate() {
             // The delayed step reaches the lag at 0.7 s, a sample instant, and the input is held
             // between samples, so the interval means are exact: the response
@@ -146,14 +225,14 @@ mod tests {
         let u: Vec<f64> = t.iter().map(|&x| (7.0 * x).sin() * 0.1).collect();
         // The interval mean departs from the command by (tau / h) (u_{k-1} - u_k).
         let tau = 1e-7;
-        let y = lagged_steer(&t, &u, tau, 0.0);
+        let y = lagged_input(&t, &u, tau, 0.0);
         assert_eq!(y[0], u[0]);
         for k in 1..t.len() {
             let expect = u[k] + (u[k - 1] - u[k]) * tau / 0.05;
             assert!((y[k] - expect).abs() < 1e-14, "k {k}: {} vs {expect}", y[k]);
         }
         // A delay of a whole sample and no lag is the previous sample.
-        let d = lagged_steer(&t, &u, 0.0, 0.05);
+        let d = lagged_input(&t, &u, 0.0, 0.05);
         for k in 1..t.len() {
             assert!((d[k] - u[k - 1]).abs() < 1e-12);
         }
@@ -203,5 +282,74 @@ mod tests {
             );
             assert!((out[k][1] - 0.5 * (t[k] - tau)).abs() < 1e-9);
         }
+    }
+    fn with_load_transfer(h_cg: f64, tau_susp: f64) -> crate::vehicle::VehicleParams {
+        let mut v = crate::vehicle::VehicleParams::builtin_default();
+        v.effects.load_transfer_longitudinal =
+            Some(crate::vehicle::LoadTransferLongitudinal { h_cg, tau_susp });
+        v
+    }
+
+    #[test]
+    fn lagged_load_transfer_follows_a_braking_step_with_the_suspension_time_constant() {
+        // Braking at -8 m/s^2 from t = 0.5 s, 100 Hz samples, a straight at 40 m/s.
+        let (h, tau, h_cg) = (0.01, 0.08, 0.5);
+        let v = with_load_transfer(h_cg, tau);
+        let model = Model::new(&v);
+        let t: Vec<f64> = (0..200).map(|k| k as f64 * h).collect();
+        let x = vec![[40.0, 0.0, 0.0, 0.0, 0.0, 0.0]; t.len()];
+        let steer = vec![0.0; t.len()];
+        let ax: Vec<f64> = t
+            .iter()
+            .map(|&s| if s >= 0.5 { -8.0 } else { 0.0 })
+            .collect();
+        let sig = segment_signals(&model, &t, &x, &steer, &ax);
+        let road = crate::vehicle::ConstantRoad::default();
+        let quasi = Model::new(&with_load_transfer(h_cg, 0.0));
+        assert_eq!(quasi.load_transfer_tau_s, None);
+        let (m, l) = (v.chassis.mass_kg, v.wheelbase_m());
+        let rx = model.params.rx_n;
+        let fz_static = v.static_axle_loads_n().0;
+        for k in [49, 50, 58, 70, 120, 199] {
+            let u = sig.input(k, ax[k]);
+            let fz = model
+                .evaluate(&model.params, &road, &x[k], &u, sig.row(k))
+                .fz_n[0];
+            // Mean over [t_k, t_k + h) of the lagged acceleration after the step at 0.5 s.
+            let te = t[k] - 0.5;
+            let a_mean = if te < -1e-12 {
+                0.0
+            } else {
+                -8.0 * (1.0 - tau / h * (1.0 - (-h / tau).exp()) * (-te / tau).exp())
+            };
+            let expect = fz_static - m * (a_mean - rx / m) * h_cg / l;
+            assert!(
+                (fz - expect).abs() < 1e-9 * fz_static,
+                "k {k}: {fz} vs {expect}"
+            );
+        }
+        // Settled (1.5 s = 19 tau after the step), the lagged transfer is the quasi-static one.
+        let k = 199;
+        let settled = model.evaluate(&model.params, &road, &x[k], &[0.0, ax[k]], sig.row(k));
+        let q = quasi.evaluate(&quasi.params, &road, &x[k], &[0.0, ax[k]], RowSignals::NONE);
+        assert!((settled.fz_n[0] - q.fz_n[0]).abs() < 1e-6 * q.fz_n[0]);
+        assert!((settled.fz_n[1] - q.fz_n[1]).abs() < 1e-6 * q.fz_n[1]);
+        // Load is moved, not made: the axle loads sum to the weight at every sample.
+        for k in 0..t.len() {
+            let o = model.evaluate(&model.params, &road, &x[k], &[0.0, ax[k]], sig.row(k));
+            let w = m * crate::vehicle::G_M_S2;
+            assert!((o.fz_n[0] + o.fz_n[1] - w).abs() < 1e-9 * w);
+        }
+    }
+
+    #[test]
+    fn signals_are_absent_without_the_augmentations() {
+        let model = Model::new(&crate::vehicle::VehicleParams::builtin_default());
+        let t = [0.0, 0.05, 0.1];
+        let x = [[30.0, 0.1, 0.2, 0.0, 0.0, 0.0]; 3];
+        let sig = segment_signals(&model, &t, &x, &[0.01, 0.02, 0.03], &[1.0, 2.0, 3.0]);
+        assert_eq!(sig.steer_rad, vec![0.01, 0.02, 0.03]);
+        assert_eq!(sig.row(1), RowSignals::NONE);
+        assert_eq!(sig.input(2, 3.0), [0.03, 3.0]);
     }
 }

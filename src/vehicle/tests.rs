@@ -230,12 +230,24 @@ fn augmentations_change_the_model_in_the_expected_direction() {
             ellipse_exponent: 2.0,
         })
     });
-    let o0 = base.evaluate(&base.params, &road, &x, &u, None);
+    let o0 = base.evaluate(
+        &base.params,
+        &road,
+        &x,
+        &u,
+        crate::vehicle::RowSignals::NONE,
+    );
     let mut w = v.clone();
     w.effects.combined_slip = Some(CombinedSlip {
         ellipse_exponent: 2.0,
     });
-    let o = Model::new(&w).evaluate(&Model::new(&w).params, &road, &x, &u, None);
+    let o = Model::new(&w).evaluate(
+        &Model::new(&w).params,
+        &road,
+        &x,
+        &u,
+        crate::vehicle::RowSignals::NONE,
+    );
     assert!(o.fy_n[1].abs() < o0.fy_n[1].abs() && o.fy_n[0] == o0.fy_n[0]);
     assert!(f[2] != f0[2]);
     // Steering offset is the same as steering more.

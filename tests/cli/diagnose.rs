@@ -291,17 +291,16 @@ fn hidden_road_grade() {
     check_effect("road_grade");
 }
 #[test]
-#[ignore = "issue 9 known failure: aero_downforce named instead (score 3.1); the bank profile scores -66.8 with its 45 knots: the track's banks are spikes (-0.088 rad over 15 m at s = 1750 m) that 50 m knots smooth away, and the nominal model's own vy errors in transients are as large"]
+#[ignore = "issue 9 known failure: named (score 112, 8 kept knots) but the profile is 66 % off the track's at its 50 m knots and the dvy gap falls 48 % (needs 50): the 85 m and 37 m banks are smeared over 100 m hats, the 17 m one at s = 1750 m is missed. With --knot-spacing 25: gap -81 %, error 44 % (19 knots, +-0.01 rad on flat road) and a spurious 2-knot grade at the 17 m bank"]
 fn hidden_road_bank() {
     check_effect("road_bank");
 }
 #[test]
-#[ignore = "issue 9 known failure: named, h_cg 0.373 m vs 0.514 m (27 % off). The plant has an 80 ms suspension lag the quasi-static model lacks: with the lag at 10 ms the same diagnosis gives 0.483 m (6 % off)"]
 fn hidden_load_transfer_longitudinal() {
     check_effect("load_transfer_longitudinal");
 }
 #[test]
-#[ignore = "issue 9 known failure: nothing found. k_load fits 0 (score -3.8; aero_downforce scores 63 but at its balance bound 1.0): the nominal identification absorbs the effect as lower friction and a steeper B (mu 1.28/1.35, B 11.3/12.1 against 1.5 and 10/11). Not the plant's 80 ms suspension lag: with 10 ms the same"]
+#[ignore = "issue 9 known failure: road_grade named instead (2 kept knots of 0.007 rad at the hairpin s = 600 m and at s = 1750 m, score 25; a local grade takes up what the model misses there). k_load fits 0: the nominal identification absorbs the effect as lower friction and a steeper B (mu 1.28/1.35, B 11.3/12.1 against 1.5 and 10/11); not the plant's 80 ms suspension lag (same with 10 ms)"]
 fn hidden_tire_load_sensitivity() {
     check_effect("tire_load_sensitivity");
 }
