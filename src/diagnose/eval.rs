@@ -19,15 +19,7 @@ struct SegmentSignals {
 }
 
 fn segment_signals(data: &LapData, model: &Model, r: std::ops::Range<usize>) -> SegmentSignals {
-    let s: Vec<f64> = data.x[r.clone()].iter().map(|x| x[5]).collect();
-    let road = SampledRoad::new(&s, &data.kappa_1_m[r.clone()], &data.grade_rad[r.clone()]);
-    let sig = signals::segment_signals(
-        model,
-        &data.t_s[r.clone()],
-        &data.x[r.clone()],
-        &data.steer_rad[r.clone()],
-        &data.accel_cmd_m_s2[r.clone()],
-    );
+    let (road, sig) = data.segment_signals(model, r);
     SegmentSignals { road, sig }
 }
 

@@ -334,6 +334,26 @@ impl LapData {
         out
     }
 
+    /// The road under segment `r` (from its recorded progress, curvature and grade) and
+    /// `model`'s signals over it (lagged steer, relaxed slips, lagged load transfer).
+    pub fn segment_signals(
+        &self,
+        model: &crate::vehicle::Model,
+        r: std::ops::Range<usize>,
+    ) -> (super::SampledRoad, crate::vehicle::signals::SegmentSignals) {
+        let s: Vec<f64> = self.x[r.clone()].iter().map(|x| x[5]).collect();
+        let road =
+            super::SampledRoad::new(&s, &self.kappa_1_m[r.clone()], &self.grade_rad[r.clone()]);
+        let sig = crate::vehicle::signals::segment_signals(
+            model,
+            &self.t_s[r.clone()],
+            &self.x[r.clone()],
+            &self.steer_rad[r.clone()],
+            &self.accel_cmd_m_s2[r],
+        );
+        (road, sig)
+    }
+
     /// Distinct lap numbers, sorted.
     pub fn laps(&self) -> Vec<i32> {
         let mut l = self.lap.clone();

@@ -15,7 +15,7 @@ use super::problem::{
     EquationError, FitData, FitRow, MultipleShooting, params_at, rk4_step, shooting_windows,
 };
 use crate::residual::{LapData, SampledRoad};
-use crate::vehicle::{G_M_S2, Model, ModelParams, RowSignals, VehicleParams, signals};
+use crate::vehicle::{G_M_S2, Model, ModelParams, RowSignals, VehicleParams};
 
 /// Shooting windows `(first row, rows)`.
 type Windows = Vec<(usize, usize)>;
@@ -333,19 +333,8 @@ fn signals_of(data: &LapData, model: &Model) -> Signals {
         row: vec![RowSignals::NONE; data.len()],
     };
     for (k, r) in data.segment_ranges().into_iter().enumerate() {
-        let s: Vec<f64> = data.x[r.clone()].iter().map(|x| x[5]).collect();
-        out.roads.push(SampledRoad::new(
-            &s,
-            &data.kappa_1_m[r.clone()],
-            &data.grade_rad[r.clone()],
-        ));
-        let sig = signals::segment_signals(
-            model,
-            &data.t_s[r.clone()],
-            &data.x[r.clone()],
-            &data.steer_rad[r.clone()],
-            &data.accel_cmd_m_s2[r.clone()],
-        );
+        let (road, sig) = data.segment_signals(model, r.clone());
+        out.roads.push(road);
         for (j, i) in r.enumerate() {
             out.road_of_row[i] = k;
             out.u[i] = sig.input(j, data.accel_cmd_m_s2[i]);
