@@ -674,10 +674,9 @@ fn effect_params(
 /// model parameters `ids` acting through it (`load_transfer_longitudinal`).
 ///
 /// The time constant is fitted by Brent's method with the parameters held; the joint fit is a
-/// fixed point: the parameters identified again with the
-/// time constant at its value, then the value fitted again on them (a lag held out of the
-/// nominal identification is partly absorbed by it, as a larger yaw inertia, and the value
-/// fitted on that base is too small). Plain alternation converges linearly (the error falls by
+/// fixed point: the parameters identified again with the time constant at its value, then the
+/// value fitted again on them (a lag held out of the nominal identification is partly absorbed
+/// by it, as a larger yaw inertia, and the value fitted on that base is too small). Plain alternation converges linearly (the error falls by
 /// about half per round for a lag), so each pair of rounds is extrapolated by Steffensen's
 /// method in `ln theta`.
 #[allow(clippy::too_many_arguments)]
@@ -713,8 +712,8 @@ fn signal_candidate(
     let (mut theta, mut se) = fit_signal(ctx, &b, effect, lo, hi)?;
     // Screening stops here, with the parameters fitted without the lag (every round screens
     // every candidate, and each identification costs seconds); the joint fit finds the fixed
-    // point.
-    if joint {
+    // point (with nothing to identify, there is none to find).
+    if joint && !free.is_empty() {
         let round = |theta: f64, b: &VehicleParams| {
             let r = ctx.identify(&with_signal(b, effect, theta), &free, true, effect.name())?;
             let (t, se) = fit_signal(ctx, &r.vehicle, effect, lo, hi)?;
