@@ -476,6 +476,10 @@ pub(crate) fn kernel_dot(
     if let Some(s) = avx512::kernel_dot(a, pts, start, sf2, v, None) {
         return s;
     }
+    #[cfg(target_arch = "x86_64")]
+    if let Some(s) = avx2::kernel_dot(a, pts, start, sf2, v, None) {
+        return s;
+    }
     kernel_dot_auto(a, pts, start, sf2, v)
 }
 
@@ -492,6 +496,10 @@ pub(crate) fn kernel_dot_axpy(
     assert_eq!(v.len(), y.len());
     #[cfg(target_arch = "x86_64")]
     if let Some(s) = avx512::kernel_dot(a, pts, start, sf2, v, Some((vi, &mut *y))) {
+        return s;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if let Some(s) = avx2::kernel_dot(a, pts, start, sf2, v, Some((vi, &mut *y))) {
         return s;
     }
     kernel_dot_axpy_auto(a, pts, start, sf2, v, vi, y)
@@ -650,6 +658,170 @@ mod avx512 {
     }
 }
 
+/// The same sums with AVX2 and FMA, four lanes, for CPUs without AVX-512 (the AMD EPYC
+/// machines here). Why by hand: as for [`avx512`]; the auto-vectorised loops ran the CG
+/// products at about half this speed on such a CPU. Tails use masked loads and stores.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use core::arch::x86_64::*;
+
+    use super::{EXP_MIN_ARG, LN2_HI, LN2_LO, LOG2E, MAX_DIM, Points, ROUND_MAGIC};
+
+    /// `exp(x)` lane-wise for `x <= 0`: the range reduction of [`super::exp_neg_impl`], its
+    /// polynomial evaluated in another order (results differ by round-off).
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn exp_neg(x: __m256d) -> __m256d {
+        let set = _mm256_set1_pd;
+        let xc = _mm256_max_pd(x, set(EXP_MIN_ARG));
+        let t = _mm256_fmadd_pd(xc, set(LOG2E), set(ROUND_MAGIC));
+        let k = _mm256_sub_pd(t, set(ROUND_MAGIC));
+        let r = _mm256_fnmadd_pd(k, set(LN2_HI), xc);
+        let r = _mm256_fnmadd_pd(k, set(LN2_LO), r);
+        // The same degree-12 Taylor polynomial by Estrin's scheme instead of Horner's: 4
+        // dependent multiply-adds instead of 12. The loop is latency-bound on the CPUs this
+        // path is for (4000-point rows ran at 10 cycles per value with Horner).
+        const INV_FACT: [f64; 13] = [
+            1.0,
+            1.0,
+            0.5,
+            1.0 / 6.0,
+            1.0 / 24.0,
+            1.0 / 120.0,
+            1.0 / 720.0,
+            1.0 / 5_040.0,
+            1.0 / 40_320.0,
+            1.0 / 362_880.0,
+            1.0 / 3_628_800.0,
+            1.0 / 39_916_800.0,
+            1.0 / 479_001_600.0,
+        ];
+        let c = |i: usize| set(INV_FACT[i]);
+        let r2 = _mm256_mul_pd(r, r);
+        let q = |i: usize| _mm256_fmadd_pd(c(i + 1), r, c(i));
+        let (q0, q1, q2, q3, q4, q5) = (q(0), q(2), q(4), q(6), q(8), q(10));
+        let r4 = _mm256_mul_pd(r2, r2);
+        let s0 = _mm256_fmadd_pd(q1, r2, q0);
+        let s1 = _mm256_fmadd_pd(q3, r2, q2);
+        let s2 = _mm256_fmadd_pd(q5, r2, q4);
+        let r8 = _mm256_mul_pd(r4, r4);
+        let u0 = _mm256_fmadd_pd(s1, r4, s0);
+        let u1 = _mm256_fmadd_pd(c(12), r4, s2);
+        let p = _mm256_fmadd_pd(u1, r8, u0);
+        let bits = _mm256_slli_epi64::<52>(_mm256_add_epi64(
+            _mm256_castpd_si256(t),
+            _mm256_set1_epi64x(1023),
+        ));
+        let v = _mm256_mul_pd(p, _mm256_castsi256_pd(bits));
+        let under = _mm256_cmp_pd::<_CMP_LT_OQ>(x, set(EXP_MIN_ARG));
+        _mm256_blendv_pd(v, _mm256_setzero_pd(), under)
+    }
+
+    /// Lane mask of the first `m` (<= 4) lanes, for `maskload`/`maskstore`.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn first_lanes(m: usize) -> __m256i {
+        let l = |i: usize| if i < m { -1i64 } else { 0 };
+        _mm256_setr_epi64x(l(0), l(1), l(2), l(3))
+    }
+
+    /// `sum_j k_j v[j]` (and `y[j] += vi k_j`) over `j < v.len()`, for `D` features.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    fn dot_d<const D: usize>(
+        a: &[f64; MAX_DIM],
+        cols: [&[f64]; D],
+        sf2: f64,
+        v: &[f64],
+        mut axpy: Option<(f64, &mut [f64])>,
+    ) -> f64 {
+        let n = v.len();
+        assert!(cols.iter().all(|c| c.len() == n));
+        if let Some((_, y)) = &axpy {
+            assert_eq!(y.len(), n);
+        }
+        let av: [__m256d; D] = std::array::from_fn(|d| _mm256_set1_pd(a[d]));
+        let half = _mm256_set1_pd(-0.5);
+        let all = first_lanes(4);
+        let block = |j: usize, mask: __m256i| -> __m256d {
+            let mut r2 = _mm256_setzero_pd();
+            for d in 0..D {
+                // SAFETY: lanes masked to j + l < n = cols[d].len().
+                let c = unsafe { _mm256_maskload_pd(cols[d].as_ptr().add(j), mask) };
+                let t = _mm256_sub_pd(c, av[d]);
+                r2 = _mm256_fmadd_pd(t, t, r2);
+            }
+            exp_neg(_mm256_mul_pd(r2, half))
+        };
+        let vi_sf2 = axpy.as_ref().map(|(vi, _)| _mm256_set1_pd(vi * sf2));
+        let mut step = |j: usize, mask: __m256i, acc: &mut __m256d| {
+            let e = block(j, mask);
+            // SAFETY: as above; masked-off lanes of vv are 0 and e is finite there.
+            let vv = unsafe { _mm256_maskload_pd(v.as_ptr().add(j), mask) };
+            *acc = _mm256_fmadd_pd(e, vv, *acc);
+            if let (Some((_, y)), Some(w)) = (axpy.as_mut(), vi_sf2) {
+                // SAFETY: y.len() = n (asserted), lanes masked to j + l < n.
+                unsafe {
+                    let p = y.as_mut_ptr().add(j);
+                    let yv = _mm256_maskload_pd(p, mask);
+                    _mm256_maskstore_pd(p, mask, _mm256_fmadd_pd(w, e, yv));
+                }
+            }
+        };
+        // Two blocks per iteration: two independent `exp` chains in flight.
+        let (mut acc0, mut acc1) = (_mm256_setzero_pd(), _mm256_setzero_pd());
+        let mut j = 0;
+        while j + 8 <= n {
+            step(j, all, &mut acc0);
+            step(j + 4, all, &mut acc1);
+            j += 8;
+        }
+        while j < n {
+            step(j, first_lanes(n - j), &mut acc0);
+            j += 4;
+        }
+        let acc = _mm256_add_pd(acc0, acc1);
+        let lo = _mm256_castpd256_pd128(acc);
+        let hi = _mm256_extractf128_pd::<1>(acc);
+        let s2 = _mm_add_pd(lo, hi);
+        sf2 * _mm_cvtsd_f64(_mm_add_sd(s2, _mm_unpackhi_pd(s2, s2)))
+    }
+
+    /// The sum for `pts.dim() <= 8` on a CPU with AVX2 and FMA but without AVX-512 (that
+    /// one takes [`super::avx512`]); `None` otherwise.
+    pub(super) fn kernel_dot(
+        a: &[f64; MAX_DIM],
+        pts: &Points,
+        start: usize,
+        sf2: f64,
+        v: &[f64],
+        axpy: Option<(f64, &mut [f64])>,
+    ) -> Option<f64> {
+        if super::simd_level() != super::SimdLevel::Avx2 {
+            return None;
+        }
+        let n = v.len();
+        macro_rules! go {
+            ($d:literal) => {{
+                let cols: [&[f64]; $d] = std::array::from_fn(|d| &pts.cols[d][start..start + n]);
+                // SAFETY: `simd_level` checked at run time that the CPU has these features.
+                Some(unsafe { dot_d::<$d>(a, cols, sf2, v, axpy) })
+            }};
+        }
+        match pts.dim() {
+            1 => go!(1),
+            2 => go!(2),
+            3 => go!(3),
+            4 => go!(4),
+            5 => go!(5),
+            6 => go!(6),
+            7 => go!(7),
+            8 => go!(8),
+            _ => None,
+        }
+    }
+}
+
 /// `exp(x)` for one `x <= 0` with the same arithmetic as the vectorised loops.
 pub fn exp_neg(x: f64) -> f64 {
     exp_neg_impl::<false>(x)
@@ -783,9 +955,10 @@ mod tests {
         for (yj, k) in y.iter().zip(&direct[start..]) {
             assert!((yj - (1.0 + 2.0 * k)).abs() < 1e-14);
         }
-        // The generic loops (CPUs without AVX-512, more than 8 features) agree with the
-        // dispatched ones to round-off, on lengths that exercise every tail.
-        for len in [1, 7, 8, 9, 15, 16, 17, 300] {
+        // The generic loops (CPUs without AVX2, more than 8 features) agree with the
+        // dispatched ones (AVX-512 or AVX2) to round-off, on lengths that exercise every
+        // tail of both.
+        for len in [1, 3, 4, 5, 7, 8, 9, 15, 16, 17, 300] {
             let (vs, ys) = (&v[..len], &mut vec![1.0; len]);
             let fast = kernel_dot(&a, &pts, start, sf2, vs);
             let auto = kernel_dot_auto(&a, &pts, start, sf2, vs);
