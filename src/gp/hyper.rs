@@ -467,7 +467,6 @@ fn newton_polish(
         track: &track,
     };
     let p = theta0.len();
-    let n_pts = y.len() as f64;
     let mut h = hess0.to_vec();
     let mut theta = theta0.to_vec();
     let mut iterations = 0u64;
@@ -487,12 +486,6 @@ fn newton_polish(
             }
             let step: Vec<f64> = solve_shifted(&h, &g).iter().map(|v| -v).collect();
             let decrement = -dot(&g, &step);
-            // `decrement` is per point: times n it is the total predicted gain (x2).
-            if 0.5 * decrement * n_pts < config.newton_tol_nats {
-                status = "newton: predicted gain below newton_tol_nats".to_string();
-                converged = true;
-                break;
-            }
             if 0.5 * decrement < config.tol_cost {
                 status = "newton: decrement below tolerance".to_string();
                 converged = true;
@@ -608,15 +601,11 @@ pub(crate) fn stage_sizes(n_h: usize, screen_n: usize) -> Vec<usize> {
 /// Without a warm Hessian the search is staged: L-BFGS restarts on a screening subset, then
 /// Newton on ever larger subsets from the best point, each stage starting from the curvature
 /// the previous one measured. With a warm Hessian (a refit on grown data, as in the lap-by-lap
-/// experiment) the screening stage is skipped: Newton from the previous optimum with the
-/// previous fit's final curvature, on the middle subset (when there is one) and then on the
-/// full one, with a finite-difference Hessian in between as in the staged search. In log
-/// coordinates a change of standardisation only shifts `theta`, so that curvature still
-/// applies. The middle stage is there because the previous optimum is far from the new one
-/// on the experiment's data (the first Newton step on the 4000-point subset predicted 17-37
-/// nats), and there the old curvature fits badly: straight on the full subset, Newton took up
-/// to 13 evaluations of it. From the middle stage's optimum, with that stage's curvature, it
-/// takes 3-5 (each middle-stage evaluation costs 1/22 of one). If Newton stalls, L-BFGS
+/// experiment) only the last stage runs: Newton on the full subset from the previous optimum
+/// with the previous fit's final curvature. In log coordinates a change of standardisation
+/// only shifts `theta`, so that curvature still applies; on the experiment's data it reaches
+/// the same optimum (log marginal likelihood equal to 1e-5) in 4-9 evaluations of the full
+/// subset where the staged search needs 7-23 plus the smaller stages. If Newton stalls, L-BFGS
 /// takes over from its best point, as in the staged search.
 pub(crate) fn fit(
     x: &Points,
@@ -648,10 +637,7 @@ pub(crate) fn fit(
         Some(h) => {
             hessian = Some(h.to_vec());
             best = Some((starts[0].clone(), f64::NAN));
-            // The screening stage's restarts are not needed, but the middle stage is: see
-            // the doc comment.
-            let staged = stage_sizes(n_h, config.screen_n);
-            staged[staged.len().min(2) - 1..].to_vec()
+            vec![n_h]
         }
         None => stage_sizes(n_h, config.screen_n),
     };
@@ -879,12 +865,10 @@ mod tests {
     #[test]
     fn search_improves_on_every_start_and_stages_nest() {
         let (x, y) = data(300, 4);
-        // Newton to the per-point tolerance (the default 0.1-nat stop is checked at the end).
         let config = GpConfig {
             screen_n: 50,
             max_hyper: 300,
             restarts: 2,
-            newton_tol_nats: 0.0,
             ..GpConfig::default()
         };
         let order: Vec<usize> = (0..300).collect();
@@ -919,20 +903,5 @@ mod tests {
             "{:?}",
             fit.hyper
         );
-        // The default stop ends where Newton's next step predicts less than 0.1 nats: the
-        // likelihood is then within a little more than that of the optimum (the prediction
-        // is quadratic), in no more evaluations.
-        let quick_cfg = GpConfig {
-            newton_tol_nats: GpConfig::default().newton_tol_nats,
-            ..config.clone()
-        };
-        let quick = super::fit(&x, &y, &order, &quick_cfg, None, 1, "y").unwrap();
-        assert!(
-            quick.lml_std > fit.lml_std - 2.0 * quick_cfg.newton_tol_nats,
-            "{} vs {}",
-            quick.lml_std,
-            fit.lml_std
-        );
-        assert!(quick.report.evaluations <= fit.report.evaluations);
     }
 }

@@ -505,6 +505,26 @@ pub(crate) fn kernel_dot_axpy(
     kernel_dot_axpy_auto(a, pts, start, sf2, v, vi, y)
 }
 
+/// Calls `$dot::<D>` (an intrinsics kernel sum of [`avx512`] or [`avx2`]) with the feature
+/// columns as `[&[f64]; D]` for `D = pts.dim() <= 8`; `None` for more features. Expands to an
+/// `unsafe` call: the caller checks the CPU features first.
+#[cfg(target_arch = "x86_64")]
+macro_rules! by_dim {
+    ($dot:ident, $a:expr, $pts:expr, $start:expr, $sf2:expr, $v:expr, $axpy:expr) => {
+        $crate::gp::kernel::by_dim!(@ $dot, $a, $pts, $start, $sf2, $v, $axpy; 1 2 3 4 5 6 7 8)
+    };
+    (@ $dot:ident, $a:expr, $pts:expr, $start:expr, $sf2:expr, $v:expr, $axpy:expr; $($d:literal)*) => {{
+        let n = $v.len();
+        let col = |d: usize| &$pts.cols[d][$start..$start + n];
+        match $pts.dim() {
+            $($d => Some(unsafe { $dot::<$d>($a, std::array::from_fn(col), $sf2, $v, $axpy) }),)*
+            _ => None,
+        }
+    }};
+}
+#[cfg(target_arch = "x86_64")]
+use by_dim;
+
 /// The kernel-weighted sums with AVX-512 intrinsics, for up to 8 features (the GP's usual 3).
 ///
 /// Why by hand: in the auto-vectorised loops above, the kernel values pass through a stack
@@ -636,25 +656,8 @@ mod avx512 {
         if super::simd_level() != super::SimdLevel::Avx512 {
             return None;
         }
-        let n = v.len();
-        macro_rules! go {
-            ($d:literal) => {{
-                let cols: [&[f64]; $d] = std::array::from_fn(|d| &pts.cols[d][start..start + n]);
-                // SAFETY: `simd_level` checked at run time that the CPU has these features.
-                Some(unsafe { dot_d::<$d>(a, cols, sf2, v, axpy) })
-            }};
-        }
-        match pts.dim() {
-            1 => go!(1),
-            2 => go!(2),
-            3 => go!(3),
-            4 => go!(4),
-            5 => go!(5),
-            6 => go!(6),
-            7 => go!(7),
-            8 => go!(8),
-            _ => None,
-        }
+        // SAFETY: `simd_level` checked at run time that the CPU has these features.
+        super::by_dim!(dot_d, a, pts, start, sf2, v, axpy)
     }
 }
 
@@ -800,25 +803,8 @@ mod avx2 {
         if super::simd_level() != super::SimdLevel::Avx2 {
             return None;
         }
-        let n = v.len();
-        macro_rules! go {
-            ($d:literal) => {{
-                let cols: [&[f64]; $d] = std::array::from_fn(|d| &pts.cols[d][start..start + n]);
-                // SAFETY: `simd_level` checked at run time that the CPU has these features.
-                Some(unsafe { dot_d::<$d>(a, cols, sf2, v, axpy) })
-            }};
-        }
-        match pts.dim() {
-            1 => go!(1),
-            2 => go!(2),
-            3 => go!(3),
-            4 => go!(4),
-            5 => go!(5),
-            6 => go!(6),
-            7 => go!(7),
-            8 => go!(8),
-            _ => None,
-        }
+        // SAFETY: `simd_level` checked at run time that the CPU has these features.
+        super::by_dim!(dot_d, a, pts, start, sf2, v, axpy)
     }
 }
 

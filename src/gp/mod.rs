@@ -103,15 +103,6 @@ pub struct GpConfig {
     pub tol_grad: f64,
     /// ... or when $-\log p / n$ changes by less than this between iterations (1e-10).
     pub tol_cost: f64,
-    /// The Newton polish also stops when the gain its next step predicts, in total log
-    /// marginal likelihood of the subset, is below this (nats; 0.02). The gain is half the
-    /// squared Newton decrement, and the total Hessian is the inverse covariance of the
-    /// hyperparameters' Laplace posterior, so stopping here leaves the search within
-    /// $\sqrt{2 \cdot 0.02} = 0.2$ of their own standard errors of the optimum; going on
-    /// changes no prediction by anything the data can tell apart, and costs one $n^3$
-    /// evaluation per step. The per-point `tol_cost` alone (4e-7 nats at 4000 points)
-    /// made warm refits take 8-11 evaluations where 2-3 reach this.
-    pub newton_tol_nats: f64,
     /// Floor of the noise variance, standardised (1e-6, i.e. noise std >= 0.1 % of the
     /// output's std).
     pub noise_var_min: f64,
@@ -158,7 +149,6 @@ impl Default for GpConfig {
             max_iters_polish: 30,
             tol_grad: 1e-4,
             tol_cost: 1e-10,
-            newton_tol_nats: 0.1,
             noise_var_min: 1e-6,
             solver: Solver::Auto,
             cholesky_max_n: 4096,
@@ -199,12 +189,6 @@ impl GpConfig {
             return bad(
                 "tol_grad",
                 "tolerances must be positive (tol_grad) and non-negative (tol_cost)",
-            );
-        }
-        if !(self.newton_tol_nats >= 0.0) {
-            return bad(
-                "newton_tol_nats",
-                "must be non-negative (default 0.02 nats; 0 polishes to tol_cost)",
             );
         }
         if !(self.noise_var_min > 0.0 && self.noise_var_min < 1.0) {
@@ -1189,12 +1173,9 @@ mod tests {
     fn warm_started_fit_reaches_the_cold_optimum_with_fewer_evaluations() {
         let (x, y) = three_d_data(600, 6);
         let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
-        // Newton to its per-point tolerance, not to the default 0.1 nats: this test is about
-        // the start point reaching the same optimum.
         let cfg = GpConfig {
             restarts: 1,
             screen_n: 200,
-            newton_tol_nats: 0.0,
             ..GpConfig::default()
         };
         let (cold, cold_rep) = GpModel::fit(&x, &y, &names, &cfg).unwrap();
@@ -1229,16 +1210,14 @@ mod tests {
     }
 
     #[test]
-    fn refit_on_grown_data_from_the_saved_curvature_skips_the_screening_to_the_same_optimum() {
+    fn refit_on_grown_data_from_the_saved_curvature_is_one_stage_to_the_same_optimum() {
         // The lap-by-lap case: a model fitted on the first laps, saved, loaded and re-tuned on
-        // more data. Its final curvature lets the refit skip the screening stage. Newton runs
-        // to its per-point tolerance (the default's 0.1-nat stop is checked at the end).
+        // more data. Its final curvature lets the refit skip the screening stages.
         let (x, y) = three_d_data(900, 8);
         let names = GpNames::new(&["a", "b", "c"], &["y0", "y1"]);
         let cfg = GpConfig {
             restarts: 1,
             screen_n: 100,
-            newton_tol_nats: 0.0,
             ..GpConfig::default()
         };
         let head = |v: &[Vec<f64>]| v.iter().map(|c| c[..500].to_vec()).collect::<Vec<_>>();
@@ -1279,8 +1258,8 @@ mod tests {
                 assert_eq!(hf.stages.len(), 3, "output {o}");
                 continue;
             }
-            let sizes: Vec<usize> = hf.stages.iter().map(|s| s.n).collect();
-            assert_eq!(sizes, [300, 900], "the staged sizes without the screening");
+            assert_eq!(hf.stages.len(), 1, "one stage on the full subset");
+            assert_eq!(hf.stages[0].n, 900.min(cfg.max_hyper));
             let (lf, ls) = (
                 fast.log_marginal_likelihood(o).unwrap(),
                 staged.log_marginal_likelihood(o).unwrap(),
@@ -1293,25 +1272,6 @@ mod tests {
                 hf.evaluations, hs.evaluations
             );
             assert!(hf.evaluations < hs.evaluations);
-            // The default stop: Newton ends once its next step predicts less than 0.1 nats.
-            // The optimum is then at most a little more than that away (the prediction is
-            // quadratic), and never needs more evaluations.
-            let def = GpConfig {
-                newton_tol_nats: GpConfig::default().newton_tol_nats,
-                ..cfg.clone()
-            };
-            let (quick, quick_rep) = loaded.fit_warm(&x, &y, &def).unwrap();
-            let lq = quick.log_marginal_likelihood(o).unwrap();
-            let hq = quick_rep.outputs[o].hyper.as_ref().unwrap();
-            eprintln!(
-                "output {o}: default stop {} evaluations, LML {lq:.5}",
-                hq.evaluations
-            );
-            assert!(
-                lq > lf - 2.0 * def.newton_tol_nats,
-                "output {o}: {lq} vs {lf}"
-            );
-            assert!(hq.evaluations <= hf.evaluations);
         }
     }
 
