@@ -171,6 +171,22 @@ const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
 const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
 /// Below this argument [`exp_neg`] returns 0 (true value < 3.3e-308).
 pub const EXP_MIN_ARG: f64 = -708.0;
+/// `1/i!` for `i = 0..=12`: the Taylor coefficients of the vectorised `exp`s.
+const INV_FACT: [f64; 13] = [
+    1.0,
+    1.0,
+    0.5,
+    1.0 / 6.0,
+    1.0 / 24.0,
+    1.0 / 120.0,
+    1.0 / 720.0,
+    1.0 / 5_040.0,
+    1.0 / 40_320.0,
+    1.0 / 362_880.0,
+    1.0 / 3_628_800.0,
+    1.0 / 39_916_800.0,
+    1.0 / 479_001_600.0,
+];
 
 #[inline(always)]
 fn ma<const FMA: bool>(a: f64, b: f64, c: f64) -> f64 {
@@ -538,7 +554,7 @@ use by_dim;
 mod avx512 {
     use core::arch::x86_64::*;
 
-    use super::{EXP_MIN_ARG, LN2_HI, LN2_LO, LOG2E, MAX_DIM, Points, ROUND_MAGIC};
+    use super::{EXP_MIN_ARG, INV_FACT, LN2_HI, LN2_LO, LOG2E, MAX_DIM, Points, ROUND_MAGIC};
 
     /// `exp(x)` lane-wise for `x <= 0`, the operations of [`super::exp_neg_impl`] (FMA).
     #[inline]
@@ -551,21 +567,9 @@ mod avx512 {
         // fma(k, -c, x) of the scalar code is fnmadd(k, c, x) = x - k c, one rounding.
         let r = _mm512_fnmadd_pd(k, set(LN2_HI), xc);
         let r = _mm512_fnmadd_pd(k, set(LN2_LO), r);
-        let mut p = set(1.0 / 479_001_600.0);
-        for c in [
-            1.0 / 39_916_800.0,
-            1.0 / 3_628_800.0,
-            1.0 / 362_880.0,
-            1.0 / 40_320.0,
-            1.0 / 5_040.0,
-            1.0 / 720.0,
-            1.0 / 120.0,
-            1.0 / 24.0,
-            1.0 / 6.0,
-            0.5,
-            1.0,
-            1.0,
-        ] {
+        // Horner from the highest coefficient down.
+        let mut p = set(INV_FACT[12]);
+        for &c in INV_FACT[..12].iter().rev() {
             p = _mm512_fmadd_pd(p, r, set(c));
         }
         let bits = _mm512_slli_epi64::<52>(_mm512_add_epi64(
@@ -669,7 +673,7 @@ mod avx512 {
 mod avx2 {
     use core::arch::x86_64::*;
 
-    use super::{EXP_MIN_ARG, LN2_HI, LN2_LO, LOG2E, MAX_DIM, Points, ROUND_MAGIC};
+    use super::{EXP_MIN_ARG, INV_FACT, LN2_HI, LN2_LO, LOG2E, MAX_DIM, Points, ROUND_MAGIC};
 
     /// `exp(x)` lane-wise for `x <= 0`: the range reduction of [`super::exp_neg_impl`], its
     /// polynomial evaluated in another order (results differ by round-off).
@@ -684,21 +688,6 @@ mod avx2 {
         let r = _mm256_fnmadd_pd(k, set(LN2_LO), r);
         // The same degree-12 Taylor polynomial by Estrin's scheme instead of Horner's: 4
         // dependent multiply-adds instead of 12 (4.9 ns per kernel value with Horner).
-        const INV_FACT: [f64; 13] = [
-            1.0,
-            1.0,
-            0.5,
-            1.0 / 6.0,
-            1.0 / 24.0,
-            1.0 / 120.0,
-            1.0 / 720.0,
-            1.0 / 5_040.0,
-            1.0 / 40_320.0,
-            1.0 / 362_880.0,
-            1.0 / 3_628_800.0,
-            1.0 / 39_916_800.0,
-            1.0 / 479_001_600.0,
-        ];
         let c = |i: usize| set(INV_FACT[i]);
         let r2 = _mm256_mul_pd(r, r);
         let q = |i: usize| _mm256_fmadd_pd(c(i + 1), r, c(i));
