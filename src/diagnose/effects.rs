@@ -14,14 +14,17 @@
 //!   plant's load transfer following the ground forces through a first-order lag): the model
 //!   parameters by Levenberg–Marquardt, alternated with the time constant by Brent's method;
 //! - **profiles** (`road_grade`, `road_bank`): `theta(s)`, `phi(s)` as periodic piecewise-linear
-//!   functions on knots every `knot_spacing_m`; the one-step prediction error (no
-//!   differentiated data) is linear in `sin theta` (`-g sin theta` in `vx'`) and `sin phi`
-//!   (`g sin phi` in `vy'` and the bank's share of the load) to first order, so the knots are a
-//!   Gauss–Newton least-squares solution (faer) with a small second-difference penalty. The
-//!   profile is then made sparse: only knots at least 3 standard errors from zero are kept and
-//!   fitted again, the rest are flat road, and the score pays for the kept knots only (a bank
-//!   on a few corners is a few parameters, not one per knot of the lap). The chosen profile is
-//!   kept while the nominal parameters are refitted.
+//!   functions of arc length; the one-step prediction error (no differentiated data) is linear
+//!   in `sin theta` (`-g sin theta` in `vx'`) and `sin phi` (`g sin phi` across the road, seen
+//!   at the heading error, and the bank's share of the load) to first order, so the knots are
+//!   a Gauss–Newton least-squares solution (faer), with the nominal parameters as nuisance
+//!   columns (identified without the profile they are biased by it). Knots every
+//!   `knot_spacing_m` at least 3 standard errors from zero mark the graded or banked regions;
+//!   only these get knots every eighth of the spacing, fitted as a penalised spline with a
+//!   penalty per region chosen by AIC. The rest is flat road, and the score pays for the
+//!   spline's effective number of parameters (a bank on a few corners is a few parameters,
+//!   not one per knot of the lap). The nominal parameters are then refitted with the profile,
+//!   and the profile once more on them.
 
 use serde::{Deserialize, Serialize};
 

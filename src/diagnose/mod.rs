@@ -31,8 +31,8 @@
 //!    own parameters with the nominal ones held; the best significant one, and every other
 //!    significant one whose signature is collinear with it (step 4), is refitted jointly with
 //!    the nominal parameters, and the best joint score is added if it is still significant.
-//! 4. **Ambiguity and collinearity**: other significant candidates whose gain reaches
-//!    `ambiguity_fraction` of the best's, or whose signature (the change of `f` they make,
+//! 4. **Ambiguity and collinearity**: other significant candidates whose score is within
+//!    `ambiguity_margin` (10) of the best's, or whose signature (the change of `f` they make,
 //!    scaled per state) has `|cos| >= collinearity_threshold` with the best's on the training
 //!    rows (in closed loop, speed, acceleration and steering move together), are reported in
 //!    `ambiguous_with`: the name is given with that caveat, not as a certainty.

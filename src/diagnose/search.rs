@@ -36,9 +36,12 @@ pub struct DiagnoseConfig {
     pub knot_spacing_m: f64,
     /// Track length the profiles are periodic in (m).
     pub track_length_m: f64,
-    /// Candidates whose held-out gain is at least this fraction of the best's are ambiguous
-    /// with it; default 0.9.
-    pub ambiguity_fraction: f64,
+    /// Candidates whose held-out score (`2 ln LR` less the parameters' BIC penalty) is within
+    /// this margin of the best's are ambiguous with it; default 10 (a BIC difference above 10
+    /// is "very strong" evidence, Kass and Raftery 1995). A fraction of the score would call
+    /// a 30-knot profile ambiguous with a one-parameter effect whenever both explain nearly
+    /// all of a large residual.
+    pub ambiguity_margin: f64,
     /// Effect signatures correlated at least this much (absolute) with the best's are
     /// collinear with it: the data cannot tell them apart; default 0.95.
     pub collinearity_threshold: f64,
@@ -57,7 +60,7 @@ impl DiagnoseConfig {
             candidates: Effect::ALL.to_vec(),
             knot_spacing_m: 50.0,
             track_length_m,
-            ambiguity_fraction: 0.9,
+            ambiguity_margin: 10.0,
             collinearity_threshold: 0.95,
             max_iters: 40,
         }
@@ -89,11 +92,11 @@ impl DiagnoseConfig {
                 "a closed track longer than two knot spacings",
             );
         }
-        if !(0.0..=1.0).contains(&self.ambiguity_fraction) {
+        if !(self.ambiguity_margin.is_finite() && self.ambiguity_margin >= 0.0) {
             return bad(
-                "ambiguity-fraction",
-                self.ambiguity_fraction.to_string(),
-                "in [0, 1]",
+                "ambiguity-margin",
+                self.ambiguity_margin.to_string(),
+                "a finite score difference >= 0",
             );
         }
         if self.max_iters == 0 {
@@ -489,21 +492,38 @@ fn fit_signal(
 }
 
 /// Least-squares profile (grade: `which = 0`, bank: `1`) from the training one-step
-/// prediction errors of `base`.
+/// prediction errors of `base`, fitted jointly with the nominal parameters.
 ///
 /// The profile's effect is linear to first order: a constant `sin theta = e` (`sin phi = e`)
 /// over one step changes the one-step prediction by `e g_i`, where the sensitivity `g_i` is
 /// taken from one prediction with a small constant profile (for the
 /// bank it is less than `g h` in `vy`, as the tyres respond within the step). So the knots are
 /// the Gauss–Newton solution of `err_i = g_i sin(profile(s_i))` in the state the profile acts
-/// on, `s_i` the step's midpoint. Returns the sparse profile (see below), the mean standard
-/// error of its kept knots and their number.
-fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64, usize) {
+/// on, `s_i` the step's midpoint. (Through the step's speed change the grade also moves the
+/// yaw rate in a slow hairpin, where the yaw error has structure of its own that would then
+/// set a knot; so the profile explains its own state only.)
+///
+/// The nominal parameters (`ctx.nominal_free`) enter the same Gauss–Newton step as nuisance
+/// columns, linearised by finite differences, in all three states: identified without the
+/// profile they are biased by it (the tyres took up the bank), and a profile fitted on them
+/// alone takes up their errors in the other corners as small banks on a flat road. Their step
+/// is not applied here; the joint identification that follows refits them with the profile.
+///
+/// Knots start every `knot_spacing_m`; those at least [`PROFILE_KNOT_T`] standard errors from
+/// zero mark the regions where the road is graded or banked. A real bank is often one corner
+/// a few tens of metres long, which the coarse grid smears over two hat functions, while a
+/// fine grid everywhere fits the one training lap's transient errors on the flat road. So
+/// only the regions get knots every eighth of the spacing, fitted as a penalised spline: a
+/// penalty on their second differences per region, chosen by AIC on the effective number of
+/// parameters (the usual choice of a smoothing parameter; BIC's `ln n` per parameter smooths
+/// a short bank away). Returns the profile, the mean standard error of its free knots, their
+/// number and the effective number of parameters.
+fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64, usize, f64) {
     let length = ctx.config.track_length_m;
     let n = ((length / ctx.config.knot_spacing_m).round() as usize).max(3);
     let dk = length / n as f64;
-    let model = Model::new(base);
-    let e0 = eval::one_step_errors(ctx.data, &model, &ctx.train);
+    let errors = |v: &VehicleParams| eval::one_step_errors(ctx.data, &Model::new(v), &ctx.train);
+    let e0 = errors(base);
     const EPS: f64 = 1e-3;
     let constant = Some(RoadProfile {
         profile: Profile {
@@ -518,40 +538,290 @@ fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64, 
     } else {
         vp.effects.road_bank = constant;
     }
-    let ep = eval::one_step_errors(ctx.data, &Model::new(&vp), &ctx.train);
-    // The state the profile acts on: vx for the grade, vy for the bank. (Through the step's
-    // speed change the grade also moves the yaw rate in a slow hairpin, where the yaw error
-    // has structure of its own that would then set the knot.)
-    let j = which;
-    let rows: Vec<(f64, f64, f64)> = e0
+    let ep = errors(&vp);
+    // Nuisance columns: the change of the prediction per unit of each nominal parameter.
+    let mp = crate::vehicle::ModelParams::from_vehicle(base);
+    let nuisance: Vec<(OneStepErrors, f64)> = ctx
+        .nominal_free
         .iter()
-        .zip(&ep)
-        .filter(|(a, b)| a.1[j].is_finite() && b.1[j].is_finite())
-        .map(|(&(i, e), (_, e1))| {
-            let d = ctx.data;
-            let s = d.s_m[i] + 0.5 * (d.x[i + 1][5] - d.x[i][5]);
-            (s.rem_euclid(length), (e[j] - e1[j]) / EPS, e[j])
+        .filter_map(|&id| {
+            let p0 = id.get(&mp)?;
+            let h = 1e-3 * p0.abs().max(1e-3);
+            let mut v = base.clone();
+            id.write(&mut v, p0 + h);
+            Some((errors(&v), h))
         })
         .collect();
-    // Normal equations of the hat basis (tridiagonal + wrap) with a second-difference penalty
-    // that only fills knots the laps do not cover (weight 1e-3 of a typical sample's).
-    let mut a = faer::Mat::<f64>::zeros(n, n);
-    let mut b = faer::Mat::<f64>::zeros(n, 1);
-    let mut gg_sum = 0.0;
-    for &(s, g, e) in &rows {
-        let u = s / dk;
-        let i0 = (u.floor() as usize) % n;
+    let m = nuisance.len();
+    let rows: Vec<ProfileRow> = (0..e0.len())
+        .filter_map(|r| {
+            let (i, e) = e0[r];
+            let e1 = ep[r].1;
+            let cols: Vec<[f64; 3]> = nuisance
+                .iter()
+                .map(|(ek, h)| std::array::from_fn(|jj| (e[jj] - ek[r].1[jj]) / h))
+                .collect();
+            let finite = e.iter().chain(&e1).all(|x| x.is_finite())
+                && cols.iter().flatten().all(|x| x.is_finite());
+            if !finite {
+                return None;
+            }
+            let d = ctx.data;
+            let s = d.s_m[i] + 0.5 * (d.x[i + 1][5] - d.x[i][5]);
+            Some(ProfileRow {
+                s: s.rem_euclid(length),
+                g: (e[which] - e1[which]) / EPS,
+                cols,
+                e,
+            })
+        })
+        .collect();
+    let pd = ProfileData {
+        rows: &rows,
+        which,
+        m,
+        length,
+    };
+    let zero = |knots: Vec<f64>| Profile {
+        length_m: length,
+        value_rad: vec![0.0; knots.len()],
+        s_m: knots,
+    };
+    let uniform: Vec<f64> = (0..n).map(|i| i as f64 * dk).collect();
+    // Weights: each state's inverse error variance over its autocorrelation time (the one-step
+    // errors of neighbouring samples are not independent), first of the base's errors, then
+    // of the residuals of a dense fit; fixed for every round, so that the criteria compare
+    // the same likelihood.
+    let weights_of = |res: &[[f64; 3]]| -> [f64; 3] {
+        let tau = eval::autocorrelation_time(res);
+        let ms = eval::sse(res);
+        std::array::from_fn(|jj| {
+            let var = ms[jj] / res.len().max(1) as f64;
+            if var > 0.0 {
+                1.0 / (var * tau[jj])
+            } else {
+                0.0
+            }
+        })
+    };
+    let base_res: Vec<[f64; 3]> = rows.iter().map(|r| r.e).collect();
+    let Some(first) = sparse_profile_fit(&pd, &uniform, weights_of(&base_res), None, &[]) else {
+        return (zero(uniform), f64::NAN, 0, 0.0);
+    };
+    let w = weights_of(&first.dense_residuals);
+    let Some(coarse) = sparse_profile_fit(&pd, &uniform, w, None, &[]) else {
+        return (zero(uniform), f64::NAN, 0, 0.0);
+    };
+    // Regions: runs of the coarse fit's kept knots, from the zero knot before a run to the
+    // zero knot after it (arc lengths, the end past `length` when the run wraps).
+    let kept_c: Vec<bool> = (0..n).map(|i| coarse.values[i] != 0.0).collect();
+    let mut regions: Vec<(f64, f64)> = Vec::new();
+    if kept_c.iter().any(|&k| !k) {
+        for i in 0..n {
+            let j = (i + 1) % n;
+            if !kept_c[i] && kept_c[j] {
+                let mut e = j;
+                while kept_c[e] {
+                    e = (e + 1) % n;
+                }
+                let (a, mut b) = (i as f64 * dk, e as f64 * dk);
+                if b <= a {
+                    b += length;
+                }
+                regions.push((a, b));
+            }
+        }
+    }
+    // Within the regions, knots every eighth of the spacing, all free; elsewhere the coarse
+    // grid's zeros.
+    let inside = |s: f64, (a, b): (f64, f64)| {
+        let u = if s < a { s + length } else { s };
+        u > a + 1e-9 && u < b - 1e-9
+    };
+    const SUBDIVIDE: usize = 8;
+    // Knots, whether each is free, and the region whose penalty it carries.
+    let (mut knots, mut free, mut region_of) = (Vec::new(), Vec::new(), Vec::new());
+    for i in 0..n {
+        let a = uniform[i];
+        let mid = regions.iter().position(|&r| inside(a + 0.5 * dk, r));
+        knots.push(a);
+        let at = regions.iter().position(|&r| inside(a, r));
+        free.push(at.is_some());
+        region_of.push(at);
+        if let Some(r) = mid {
+            for q in 1..SUBDIVIDE {
+                knots.push(a + q as f64 * dk / SUBDIVIDE as f64);
+                free.push(true);
+                region_of.push(Some(r));
+            }
+        }
+    }
+    let aic = |f: &SparseFit| f.chi2 + 2.0 * f.dof;
+    let mut best = coarse;
+    if !regions.is_empty() {
+        // The penalty's scale: the data's weight of one fine knot.
+        let scale = {
+            let f = sparse_profile_fit(&pd, &knots, w, Some(&free), &[]);
+            f.map_or(1.0, |f| {
+                let v: Vec<f64> = f.kept.iter().map(|&i| f.se_sparse[i]).collect();
+                let mean_var = v.iter().map(|s| s * s).sum::<f64>() / v.len().max(1) as f64;
+                if mean_var > 0.0 { 1.0 / mean_var } else { 1.0 }
+            })
+        };
+        // Each region its own penalty (a narrow bank needs less smoothing than a long one):
+        // one common exponent on a grid of whole decades first, then one sweep over the
+        // regions, each region's exponent moved by half decades with the others fixed; the
+        // lowest AIC wins.
+        let fit_with = |expo: &[i32]| {
+            let smooth: Vec<f64> = region_of
+                .iter()
+                .map(|r| r.map_or(0.0, |r: usize| scale * 10f64.powf(0.5 * expo[r] as f64)))
+                .collect();
+            sparse_profile_fit(&pd, &knots, w, Some(&free), &smooth)
+        };
+        let mut best_expo: Option<Vec<i32>> = None;
+        for e in (-6..=8).step_by(2) {
+            let ex = vec![e; regions.len()];
+            if let Some(f) = fit_with(&ex)
+                && aic(&f) < aic(&best)
+            {
+                best = f;
+                best_expo = Some(ex);
+            }
+        }
+        if let Some(mut expo) = best_expo {
+            for r in 0..regions.len() {
+                let centre = expo[r];
+                for d in [-3, -2, -1, 1, 2, 3] {
+                    let mut ex = expo.clone();
+                    ex[r] = centre + d;
+                    if let Some(f) = fit_with(&ex)
+                        && aic(&f) < aic(&best)
+                    {
+                        best = f;
+                        expo = ex;
+                    }
+                }
+            }
+        }
+    }
+    let k = best.kept.len();
+    let se_kept = if k > 0 {
+        best.kept.iter().map(|&i| best.se_sparse[i]).sum::<f64>() / k as f64
+    } else {
+        f64::NAN
+    };
+    let fit = Profile {
+        length_m: length,
+        value_rad: best
+            .values
+            .iter()
+            .map(|v| v.clamp(-0.99, 0.99).asin())
+            .collect(),
+        s_m: best.knots,
+    };
+    (fit, se_kept, k, best.dof)
+}
+
+/// One step of the training laps in the profile's fit (see [`fit_profile`]).
+struct ProfileRow {
+    /// Arc length of the step's midpoint (m).
+    s: f64,
+    /// Change of the prediction of the profile's own state per unit `sin` of the profile.
+    g: f64,
+    /// Change of the prediction per unit of each nominal parameter, per state.
+    cols: Vec<[f64; 3]>,
+    /// One-step error of the base, per state.
+    e: [f64; 3],
+}
+
+/// One-step errors per row index, as [`eval::one_step_errors`] returns them.
+type OneStepErrors = Vec<(usize, [f64; 3])>;
+
+/// The rows of a profile's fit and what they are (see [`fit_profile`]).
+struct ProfileData<'a> {
+    rows: &'a [ProfileRow],
+    /// 0: grade (acts on `vx`), 1: bank (`vy`).
+    which: usize,
+    /// Number of nuisance columns per row.
+    m: usize,
+    /// Track length the profile is periodic in (m).
+    length: f64,
+}
+
+/// One sparse least-squares profile on given knots (see [`fit_profile`]).
+struct SparseFit {
+    knots: Vec<f64>,
+    /// `sin` of the profile at the knots; zero where a knot was not kept.
+    values: Vec<f64>,
+    /// Standard errors of the sparse fit's kept knots (NaN elsewhere).
+    se_sparse: Vec<f64>,
+    kept: Vec<usize>,
+    /// Effective number of the profile's parameters (the kept knots when not smoothed).
+    dof: f64,
+    /// Weighted sum of squared errors of the sparse fit.
+    chi2: f64,
+    /// Residuals of the dense fit (empty when the free knots were given).
+    dense_residuals: Vec<[f64; 3]>,
+}
+
+/// Fits `err = g sin(profile(s)) + J dp` on the periodic hat basis of `knots` and the `m`
+/// nuisance columns, each state weighted by `w`; keeps the knots in `free` (or, without it,
+/// those at least [`PROFILE_KNOT_T`] standard errors from zero) and fits those again (with
+/// the nuisance columns) on the data alone, with `smooth[i]` times the squared second
+/// difference centred on knot `i` added when `smooth` is not empty. `None` when the normal
+/// equations are singular.
+fn sparse_profile_fit(
+    pd: &ProfileData,
+    knots: &[f64],
+    w: [f64; 3],
+    free: Option<&[bool]>,
+    smooth: &[f64],
+) -> Option<SparseFit> {
+    let &ProfileData {
+        rows,
+        which,
+        m,
+        length,
+    } = pd;
+    let n = knots.len();
+    let nz = n + m;
+    // Hat weights of a sample: the knot at or before `s` and the next one (wrapping).
+    let hat = |s: f64| {
+        let i0 = knots.partition_point(|&k| k <= s).max(1) - 1;
         let i1 = (i0 + 1) % n;
-        let w1 = u - u.floor();
-        let w0 = 1.0 - w1;
-        let (gg, ge) = (g * g, g * e);
-        gg_sum += gg;
-        a[(i0, i0)] += w0 * w0 * gg;
-        a[(i1, i1)] += w1 * w1 * gg;
-        a[(i0, i1)] += w0 * w1 * gg;
-        a[(i1, i0)] += w0 * w1 * gg;
-        b[(i0, 0)] += w0 * ge;
-        b[(i1, 0)] += w1 * ge;
+        let end = if i1 == 0 { length } else { knots[i1] };
+        let w1 = ((s - knots[i0]) / (end - knots[i0])).clamp(0.0, 1.0);
+        (i0, i1, 1.0 - w1, w1)
+    };
+    // The nonzero entries of one row's design in state `jj`.
+    let entries = |r: &ProfileRow, jj: usize| {
+        let mut v: Vec<(usize, f64)> = Vec::with_capacity(2 + m);
+        if jj == which {
+            let (i0, i1, w0, w1) = hat(r.s);
+            v.push((i0, w0 * r.g));
+            v.push((i1, w1 * r.g));
+        }
+        v.extend(r.cols.iter().enumerate().map(|(k, c)| (n + k, c[jj])));
+        v
+    };
+    // Normal equations (hat basis: tridiagonal + wrap, plus the nuisance block) with a
+    // second-difference penalty on the knots that only fills knots the laps do not cover
+    // (weight 1e-3 of a typical sample's).
+    let mut a = faer::Mat::<f64>::zeros(nz, nz);
+    let mut b = faer::Mat::<f64>::zeros(nz, 1);
+    let mut gg_sum = 0.0;
+    for r in rows {
+        gg_sum += w[which] * r.g * r.g;
+        for (jj, &wj) in w.iter().enumerate() {
+            let ent = entries(r, jj);
+            for &(p, vp) in &ent {
+                b[(p, 0)] += wj * vp * r.e[jj];
+                for &(q, vq) in &ent {
+                    a[(p, q)] += wj * vp * vq;
+                }
+            }
+        }
     }
     let a_data = a.clone();
     let lambda = 1e-3 * gg_sum / rows.len().max(1) as f64;
@@ -565,65 +835,91 @@ fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64, 
         }
     }
     use faer::linalg::solvers::Solve;
-    let Ok(llt) = a.as_ref().llt(faer::Side::Lower) else {
-        let zero = Profile {
-            length_m: length,
-            s_m: (0..n).map(|i| i as f64 * dk).collect(),
-            value_rad: vec![0.0; n],
-        };
-        return (zero, f64::NAN, 0);
+    let residuals = |z: &dyn Fn(usize) -> f64| -> Vec<[f64; 3]> {
+        rows.iter()
+            .map(|r| {
+                std::array::from_fn(|jj| {
+                    r.e[jj] - entries(r, jj).iter().map(|&(p, v)| v * z(p)).sum::<f64>()
+                })
+            })
+            .collect()
     };
-    let x = llt.solve(b.as_ref());
-    let profile_of = |x: &dyn Fn(usize) -> f64| Profile {
-        length_m: length,
-        s_m: (0..n).map(|i| i as f64 * dk).collect(),
-        value_rad: (0..n).map(|i| x(i).clamp(-0.99, 0.99).asin()).collect(),
-    };
-    let dense = profile_of(&|i| x[(i, 0)]);
-    // Residual variance of the dense fit, inflated by the errors' autocorrelation time (the
-    // one-step errors of neighbouring samples are not independent).
-    let resid: Vec<[f64; 3]> = rows
-        .iter()
-        .map(|&(s, g, e)| [e - g * dense.eval(s).sin(), 0.0, 0.0])
-        .collect();
-    let tau = eval::autocorrelation_time(&resid)[0];
-    let res_var = tau * eval::sse(&resid)[0] / rows.len().saturating_sub(n).max(1) as f64;
     // Sparse profile: a road is flat but where it is graded or banked (a bank is often a few
     // corners of a lap), and each knot is a parameter the score pays for. Only the knots
     // whose dense value is at least PROFILE_KNOT_T standard errors from zero are kept; the
-    // rest are zero and the kept ones are fitted again on the data alone.
-    let inv = llt.solve(faer::Mat::<f64>::identity(n, n).as_ref());
-    let se: Vec<f64> = (0..n).map(|i| (res_var * inv[(i, i)]).sqrt()).collect();
-    let kept: Vec<usize> = (0..n)
-        .filter(|&i| x[(i, 0)].abs() >= PROFILE_KNOT_T * se[i])
-        .collect();
-    let k = kept.len();
-    let mut values = vec![0.0; n];
+    // rest are zero and the kept ones are fitted again on the data alone. (With `free` given
+    // the dense fit is skipped: its inverse is the costly part of the smoothing search.)
+    let (kept, dense_residuals): (Vec<usize>, Vec<[f64; 3]>) = match free {
+        Some(f) => ((0..n).filter(|&i| f[i]).collect(), Vec::new()),
+        None => {
+            let llt = a.as_ref().llt(faer::Side::Lower).ok()?;
+            let x = llt.solve(b.as_ref());
+            let inv = llt.solve(faer::Mat::<f64>::identity(nz, nz).as_ref());
+            let kept = (0..n)
+                .filter(|&i| x[(i, 0)].abs() >= PROFILE_KNOT_T * inv[(i, i)].max(0.0).sqrt())
+                .collect();
+            (kept, residuals(&|p| x[(p, 0)]))
+        }
+    };
+    let cols: Vec<usize> = kept.iter().copied().chain(n..nz).collect();
+    let k = cols.len();
+    let mut z = vec![0.0; nz];
+    let mut se_sparse = vec![f64::NAN; n];
+    let mut dof = kept.len() as f64;
     if k > 0 {
         let mut ak = faer::Mat::<f64>::zeros(k, k);
         let mut bk = faer::Mat::<f64>::zeros(k, 1);
-        for (p, &i) in kept.iter().enumerate() {
+        for (p, &i) in cols.iter().enumerate() {
             bk[(p, 0)] = b[(i, 0)];
-            for (q, &j) in kept.iter().enumerate() {
+            for (q, &j) in cols.iter().enumerate() {
                 ak[(p, q)] = a_data[(i, j)];
             }
             // A trace of ridge for a knot the laps hardly cover.
             ak[(p, p)] += 1e-9 * lambda;
         }
-        if let Ok(l) = ak.as_ref().llt(faer::Side::Lower) {
-            let xk = l.solve(bk.as_ref());
-            for (p, &i) in kept.iter().enumerate() {
-                values[i] = xk[(p, 0)];
+        let ak_data = ak.clone();
+        if !smooth.is_empty() {
+            // Second differences centred on the kept knots; a knot not kept is zero.
+            let pos = |i: usize| cols[..kept.len()].iter().position(|&c| c == i);
+            for &i in &kept {
+                let d: Vec<(usize, f64)> = [((i + n - 1) % n, 1.0), (i, -2.0), ((i + 1) % n, 1.0)]
+                    .into_iter()
+                    .filter_map(|(j, c)| pos(j).map(|p| (p, c)))
+                    .collect();
+                for &(p, cp) in &d {
+                    for &(q, cq) in &d {
+                        ak[(p, q)] += smooth[i] * cp * cq;
+                    }
+                }
             }
         }
+        if let Ok(l) = ak.as_ref().llt(faer::Side::Lower) {
+            let xk = l.solve(bk.as_ref());
+            let inv_k = l.solve(faer::Mat::<f64>::identity(k, k).as_ref());
+            for (p, &i) in cols.iter().enumerate() {
+                z[i] = xk[(p, 0)];
+                if i < n {
+                    se_sparse[i] = inv_k[(p, p)].max(0.0).sqrt();
+                }
+            }
+            // Effective number of parameters: the trace of the smoother.
+            let h = &inv_k * &ak_data;
+            dof = (0..k).map(|p| h[(p, p)]).sum::<f64>() - m as f64;
+        }
     }
-    let fit = profile_of(&|i| values[i]);
-    let se_kept = if k > 0 {
-        kept.iter().map(|&i| se[i]).sum::<f64>() / k as f64
-    } else {
-        f64::NAN
-    };
-    (fit, se_kept, k)
+    let chi2 = residuals(&|p| z[p])
+        .iter()
+        .map(|r| (0..3).map(|jj| w[jj] * r[jj] * r[jj]).sum::<f64>())
+        .sum();
+    Some(SparseFit {
+        knots: knots.to_vec(),
+        values: z[..n].to_vec(),
+        se_sparse,
+        kept,
+        dof,
+        chi2,
+        dense_residuals,
+    })
 }
 
 /// The effect's own parameters of an identification (`ids`), with a note in `at_bound` when
@@ -810,23 +1106,36 @@ fn fit_candidate(
             signal_candidate(ctx, base, effect, &ids, lo, hi, joint, &mut at_bound)?
         }
         Kind::Profile(which) => {
-            let (profile, se, knots) = fit_profile(ctx, base, which);
-            let mut v = base.clone();
-            let rp = Some(RoadProfile {
-                profile: profile.clone(),
-            });
-            if which == 0 {
-                v.effects.road_grade = rp;
-            } else {
-                v.effects.road_bank = rp;
-            }
-            let v = if joint {
-                ctx.identify(&v, nominal, true, effect.name())?.vehicle
-            } else {
+            let with_profile = |v: &VehicleParams, p: Option<&Profile>| {
+                let mut v = v.clone();
+                let rp = p.map(|p| RoadProfile { profile: p.clone() });
+                if which == 0 {
+                    v.effects.road_grade = rp;
+                } else {
+                    v.effects.road_bank = rp;
+                }
                 v
             };
+            let (mut profile, mut se, mut knots, mut dof) = fit_profile(ctx, base, which);
+            let mut v = with_profile(base, Some(&profile));
+            if joint {
+                // One round of block coordinate descent: the nominal parameters with the
+                // profile, then the profile again on them. The nominal parameters identified
+                // without the profile are biased by it, and the first profile takes up their
+                // errors in the other corners as small banks or grades on a flat road.
+                let r = ctx.identify(&v, nominal, true, effect.name())?.vehicle;
+                (profile, se, knots, dof) = fit_profile(ctx, &with_profile(&r, None), which);
+                v = with_profile(&r, Some(&profile));
+            }
+            // RMS along the track (the knots are not evenly spaced), on a 1 m grid.
+            let grid = (profile.length_m.ceil() as usize).max(1);
+            let ds = profile.length_m / grid as f64;
+            let rms = ((0..grid)
+                .map(|i| profile.eval(i as f64 * ds).powi(2))
+                .sum::<f64>()
+                / grid as f64)
+                .sqrt();
             let vals = &profile.value_rad;
-            let rms = (vals.iter().map(|x| x * x).sum::<f64>() / vals.len() as f64).sqrt();
             let max = vals.iter().fold(0.0f64, |m, x| m.max(x.abs()));
             let nm = if which == 0 { "theta" } else { "phi" };
             let params = vec![
@@ -851,8 +1160,16 @@ fn fit_candidate(
                     unit: "1".into(),
                     fixed: true,
                 },
+                EffectParam {
+                    name: format!("{nm}_dof"),
+                    value: dof,
+                    std_err: f64::NAN,
+                    unit: "1".into(),
+                    fixed: true,
+                },
             ];
-            (v, params, knots)
+            // The score pays for the effective number of parameters of the smoothed knots.
+            (v, params, dof.ceil() as usize)
         }
     };
     let cand = ctx.held(&vehicle);
@@ -1078,7 +1395,7 @@ pub fn diagnose(
             let rho = signature_correlation(&ctx, &base, &bv, cv);
             corr.insert(c.name.clone(), rho);
             if c.significant
-                && (c.gain >= config.ambiguity_fraction * best.gain
+                && (c.score >= best.score - config.ambiguity_margin
                     || rho.abs() >= config.collinearity_threshold)
             {
                 ambiguous.push(c.name.clone());

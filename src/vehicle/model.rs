@@ -34,8 +34,9 @@
 //! [`FX_UTILISATION_MAX`] `mu F_z` (what is not delivered does not slow the car);
 //! `power_limit` caps `a_x <= p_max / (m vx)`;
 //! `steering_offset` adds to the recorded steer; `aero_drag` and `rolling_resistance` replace
-//! `c_xw` and `R_x`; `road_grade` and `road_bank` supply `theta(s)` and a lateral gravity term
-//! `g sin(phi(s))` in `vy'`, the bank also the load `m (g cos phi + vx r tan phi)` (before
+//! `c_xw` and `R_x`; `road_grade` and `road_bank` supply `theta(s)` and the bank's gravity
+//! `g sin(phi(s))` across the road, seen at the heading error (`sin e_psi` of it in `vx'`,
+//! `cos e_psi` in `vy'`), the bank also the load `m (g cos phi + vx r tan phi)` (before
 //! downforce). `steering_lag`, `tire_relaxation` and a suspension lag of the longitudinal load
 //! transfer (`tau_susp`) act on signals over time (the steer history, the slip angles, the
 //! acceleration history), so [`Model::derivatives_with`] takes [`RowSignals`] (relaxed slip
@@ -500,11 +501,18 @@ impl Model {
             + r.clone() * vy.clone();
         if vx.re() <= 0.0 {
             // Resistances do not push a stopped car backwards.
-            dvx = ax_tyre;
+            dvx = ax_tyre.clone();
         }
         let mut dvy = (fyf.clone() * cd.clone() + fyr.clone()) / m.clone() - r.clone() * vx.clone();
         if let Some(pr) = &self.bank_profile {
-            dvy += pr.eval_dual(s.clone()).sin() * g;
+            // The bank's gravity lies across the road; the body sees it at the heading error
+            // `e_psi`: `g sin(phi) (sin e_psi, cos e_psi)`. (Without the `vx` part a fitted
+            // bank leaves a drag-like `vx` error in the banked corners that a grade takes up.)
+            let gb = pr.eval_dual(s.clone()).sin() * g;
+            if vx.re() > 0.0 {
+                dvx += gb.clone() * epsi.clone().sin();
+            }
+            dvy += gb * epsi.clone().cos();
         }
         let dr_ = (p.lf_m.clone() * fyf.clone() * cd - p.lr_m.clone() * fyr.clone())
             / p.izz_kg_m2.clone();

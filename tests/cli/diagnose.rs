@@ -233,8 +233,8 @@ fn check_effect(effect: &str) {
         }
         (v - tv).abs() / tv.abs()
     } else {
-        // Profiles: RMS difference from the track's own profile at the knots, relative to its
-        // RMS.
+        // Profiles: RMS difference from the track's own profile along the track (every
+        // metre, so wherever the knots are), relative to its RMS.
         let track = Track::from_csv(&f.track_full).unwrap();
         let v = VehicleParams::load(Path::new(j["vehicle"].as_str().unwrap())).unwrap();
         let p = if effect == "road_grade" {
@@ -243,7 +243,8 @@ fn check_effect(effect: &str) {
             v.effects.road_bank.unwrap().profile
         };
         let (mut e2, mut t2) = (0.0, 0.0);
-        for (&sk, &vk) in p.s_m.iter().zip(&p.value_rad) {
+        for sk in (0..p.length_m.floor() as usize).map(|i| i as f64) {
+            let vk = p.eval(sk);
             let t = if effect == "road_grade" {
                 track.grade_rad(sk)
             } else {
@@ -291,7 +292,6 @@ fn hidden_road_grade() {
     check_effect("road_grade");
 }
 #[test]
-#[ignore = "issue 9 known failure: named (score 112, 8 kept knots) but the profile is 66 % off the track's at its 50 m knots and the dvy gap falls 48 % (needs 50): the 85 m and 37 m banks are smeared over 100 m hats, the 17 m one at s = 1750 m is missed. With --knot-spacing 25: gap -81 %, error 44 % (19 knots, +-0.01 rad on flat road) and a spurious 2-knot grade at the 17 m bank"]
 fn hidden_road_bank() {
     check_effect("road_bank");
 }
@@ -300,7 +300,7 @@ fn hidden_load_transfer_longitudinal() {
     check_effect("load_transfer_longitudinal");
 }
 #[test]
-#[ignore = "issue 9 known failure: road_grade named instead (2 kept knots of 0.007 rad at the hairpin s = 600 m and at s = 1750 m, score 25; a local grade takes up what the model misses there). k_load fits 0: the nominal identification absorbs the effect as lower friction and a steeper B (mu 1.28/1.35, B 11.3/12.1 against 1.5 and 10/11); not the plant's 80 ms suspension lag (same with 10 ms)"]
+#[ignore = "issue 9 known failure: nothing named (aero_downforce scores 63 with its balance at the bound 1, so it is not significant). k_load fits 0 even when it is freed jointly with the tyres (`pitwall sysid --free izz,tire...,k_load`): the nominal identification absorbs the effect as lower friction and a steeper B, and that fits the equation error better (dvy RMS 0.273 m/s^2) than the model at the plant's own tyres with k_load = 0.12 (0.280), so the model's load-sensitivity term does not reproduce the plant's (lagged roll transfer, per-wheel loads). Same at 0.9 of the grip limit"]
 fn hidden_tire_load_sensitivity() {
     check_effect("tire_load_sensitivity");
 }
