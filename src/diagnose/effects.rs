@@ -21,7 +21,9 @@
 //!   columns (identified without the profile they are biased by it). Knots every
 //!   `knot_spacing_m` at least 3 standard errors from zero mark the graded or banked regions;
 //!   only these get knots every eighth of the spacing, fitted as a penalised spline with a
-//!   penalty per region chosen by AIC. The rest is flat road, and the score pays for the
+//!   penalty per region chosen by AIC (a grade also closes: a circuit climbs as much as it
+//!   descends, so a constant grade cannot stand in for a rolling resistance). The rest is
+//!   flat road, and the score pays for the
 //!   spline's effective number of parameters (a bank on a few corners is a few parameters,
 //!   not one per knot of the lap). The nominal parameters are then refitted with the profile,
 //!   and the profile once more on them.

@@ -516,8 +516,9 @@ fn fit_signal(
 /// only the regions get knots every eighth of the spacing, fitted as a penalised spline: a
 /// penalty on their second differences per region, chosen by AIC on the effective number of
 /// parameters (the usual choice of a smoothing parameter; BIC's `ln n` per parameter smooths
-/// a short bank away). Returns the profile, the mean standard error of its free knots, their
-/// number and the effective number of parameters.
+/// a short bank away). A grade closes over the lap (see [`sparse_profile_fit`]). Returns the
+/// profile, the mean standard error of its free knots, their number and the effective number
+/// of parameters.
 fn fit_profile(ctx: &Ctx, base: &VehicleParams, which: usize) -> (Profile, f64, usize, f64) {
     let length = ctx.config.track_length_m;
     let n = ((length / ctx.config.knot_spacing_m).round() as usize).max(3);
@@ -769,8 +770,9 @@ struct SparseFit {
 /// nuisance columns, each state weighted by `w`; keeps the knots in `free` (or, without it,
 /// those at least [`PROFILE_KNOT_T`] standard errors from zero) and fits those again (with
 /// the nuisance columns) on the data alone, with `smooth[i]` times the squared second
-/// difference centred on knot `i` added when `smooth` is not empty. `None` when the normal
-/// equations are singular.
+/// difference centred on knot `i` added when `smooth` is not empty. A grade (`which = 0`) is
+/// held to `int sin(theta) ds = 0` over the lap. `None` when the normal equations are
+/// singular.
 fn sparse_profile_fit(
     pd: &ProfileData,
     knots: &[f64],
@@ -878,6 +880,31 @@ fn sparse_profile_fit(
             ak[(p, p)] += 1e-9 * lambda;
         }
         let ak_data = ak.clone();
+        if which == 0 && !kept.is_empty() {
+            // A closed circuit climbs as much as it descends: `int sin(theta) ds = 0` over the
+            // lap, as a stiff penalty on the kept knots' hat integrals. (Without it a constant
+            // grade is a rolling resistance by another name.)
+            let c: Vec<f64> = kept
+                .iter()
+                .map(|&i| {
+                    let prev = if i == 0 {
+                        knots[n - 1] - length
+                    } else {
+                        knots[i - 1]
+                    };
+                    let next = if i + 1 == n { length } else { knots[i + 1] };
+                    0.5 * (next - prev)
+                })
+                .collect();
+            let diag = (0..kept.len()).fold(0.0f64, |d, p| d.max(ak[(p, p)]));
+            let cc: f64 = c.iter().map(|x| x * x).sum();
+            let kappa = 1e6 * diag / cc.max(1e-300);
+            for (p, cp) in c.iter().enumerate() {
+                for (q, cq) in c.iter().enumerate() {
+                    ak[(p, q)] += kappa * cp * cq;
+                }
+            }
+        }
         if !smooth.is_empty() {
             // Second differences centred on the kept knots; a knot not kept is zero.
             let pos = |i: usize| cols[..kept.len()].iter().position(|&c| c == i);
@@ -1453,4 +1480,133 @@ pub fn diagnose(
         nominal_vehicle,
         vehicle: base,
     })
+}
+
+#[cfg(test)]
+mod profile_tests {
+    use super::*;
+
+    /// Rows every metre of a `length` m lap with sensitivity `g` and the error a profile
+    /// `truth(s)` (its `sin`) makes; no nuisance columns.
+    fn rows_of(length: f64, g: f64, truth: impl Fn(f64) -> f64) -> Vec<ProfileRow> {
+        (0..length as usize)
+            .map(|i| {
+                let s = i as f64 + 0.5;
+                let mut e = [0.0; 3];
+                e[0] = g * truth(s);
+                e[1] = g * truth(s);
+                ProfileRow {
+                    s,
+                    g,
+                    cols: Vec::new(),
+                    e,
+                }
+            })
+            .collect()
+    }
+
+    fn uniform(length: f64, n: usize) -> Vec<f64> {
+        (0..n).map(|i| i as f64 * length / n as f64).collect()
+    }
+
+    #[test]
+    fn a_constant_grade_cannot_stand_for_a_resistance_but_a_constant_bank_is_fitted() {
+        let length = 1000.0;
+        let rows = rows_of(length, 0.5, |_| 0.01);
+        let knots = uniform(length, 20);
+        let free = vec![true; 20];
+        let w = [1e4, 1e4, 1e4];
+        let fit = |which| {
+            let pd = ProfileData {
+                rows: &rows,
+                which,
+                m: 0,
+                length,
+            };
+            sparse_profile_fit(&pd, &knots, w, Some(&free), &[]).unwrap()
+        };
+        // A closed lap climbs as much as it descends: the grade's mean is zero.
+        let grade = fit(0);
+        let mean = grade.values.iter().sum::<f64>() / 20.0;
+        assert!(mean.abs() < 1e-6, "grade mean {mean}");
+        // A bank has no such constraint: 0.01 everywhere.
+        let bank = fit(1);
+        for v in &bank.values {
+            assert!((v - 0.01).abs() < 1e-6, "bank knot {v}");
+        }
+    }
+
+    #[test]
+    fn the_penalised_spline_resolves_a_short_bank_the_coarse_grid_smears() {
+        // A 20 m raised-cosine bank of 0.08 rad at s = 500 m.
+        let length = 1000.0;
+        let bump = |s: f64| {
+            let u = (s - 490.0) / 20.0;
+            if (0.0..=1.0).contains(&u) {
+                0.08 * 0.5 * (1.0 - (2.0 * std::f64::consts::PI * u).cos())
+            } else {
+                0.0
+            }
+        };
+        let rows = rows_of(length, 0.5, bump);
+        let pd = ProfileData {
+            rows: &rows,
+            which: 1,
+            m: 0,
+            length,
+        };
+        let w = [1e4, 1e4, 1e4];
+        let coarse = uniform(length, 20);
+        let c = sparse_profile_fit(&pd, &coarse, w, Some(&vec![true; 20]), &[]).unwrap();
+        // RMS difference from the bank along the lap, relative to the bank's RMS.
+        let error = |knots: &[f64], values: &[f64]| {
+            let p = Profile {
+                length_m: length,
+                s_m: knots.to_vec(),
+                value_rad: values.to_vec(),
+            };
+            let (mut e2, mut t2) = (0.0, 0.0);
+            for i in 0..length as usize {
+                let s = i as f64;
+                e2 += (p.eval(s) - bump(s)).powi(2);
+                t2 += bump(s).powi(2);
+            }
+            (e2 / t2).sqrt()
+        };
+        let coarse_error = error(&coarse, &c.values);
+        // 50 m hats smear the 20 m bank.
+        assert!(coarse_error > 0.5, "coarse error {coarse_error}");
+        // Knots every 6.25 m over 450-550 m, a light penalty there: within 15 % (lines
+        // between knots h = 6.25 m apart miss a curvature f'' = 0.0039 /m^2 by up to
+        // h^2 f'' / 8 = 0.019 rad, a quarter of the peak; 12 % in RMS), the flat road outside
+        // the region zero.
+        let mut knots = Vec::new();
+        let mut free = Vec::new();
+        for &k in &coarse {
+            knots.push(k);
+            free.push(k > 450.0 && k < 550.0);
+            if (450.0..550.0).contains(&k) {
+                for q in 1..8 {
+                    knots.push(k + q as f64 * 6.25);
+                    free.push(true);
+                }
+            }
+        }
+        let smooth: Vec<f64> = free.iter().map(|&f| if f { 1.0 } else { 0.0 }).collect();
+        let f = sparse_profile_fit(&pd, &knots, w, Some(&free), &smooth).unwrap();
+        let fine_error = error(&knots, &f.values);
+        assert!(fine_error < 0.15, "fine error {fine_error}");
+        for (k, v) in knots.iter().zip(&f.values) {
+            if !(450.0..=550.0).contains(k) {
+                assert_eq!(*v, 0.0, "knot at {k}");
+            }
+        }
+        // The penalty makes the spline cost fewer parameters than its free knots.
+        assert!(
+            f.dof < f.kept.len() as f64,
+            "dof {} of {}",
+            f.dof,
+            f.kept.len()
+        );
+    }
 }
