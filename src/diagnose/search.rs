@@ -1557,7 +1557,7 @@ mod profile_tests {
         };
         let w = [1e4, 1e4, 1e4];
         let coarse = uniform(length, 20);
-        let c = sparse_profile_fit(&pd, &coarse, w, Some(&vec![true; 20]), &[]).unwrap();
+        let c = sparse_profile_fit(&pd, &coarse, w, Some(&[true; 20]), &[]).unwrap();
         // RMS difference from the bank along the lap, relative to the bank's RMS.
         let error = |knots: &[f64], values: &[f64]| {
             let p = Profile {
