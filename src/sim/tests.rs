@@ -461,6 +461,63 @@ fn combined_slip_model_matches_the_plant_when_braking_beyond_the_rear_grip() {
 }
 
 #[test]
+fn bank_gravity_is_seen_at_the_heading_error_in_model_and_plant() {
+    // Straight running (no slip, no yaw rate) on a road banked by 0.05 rad, the car turned
+    // 0.2 rad off the centre line: the bank's gravity `g sin phi` lies across the road, so
+    // the body sees `g sin phi sin e_psi` along it and `g sin phi cos e_psi` across it, in
+    // the plant and in the model's `road_bank`. The change's magnitude does not depend on
+    // the heading.
+    let mut v = audi();
+    v.effects = Default::default();
+    let (phi, e_psi) = (0.05f64, 0.2f64);
+    let plant = TwoTrack::new(&v, &EffectsConfig::nominal(&v));
+    let flat = Model::new(&v);
+    v.effects.road_bank = Some(crate::vehicle::RoadProfile {
+        profile: crate::vehicle::Profile {
+            length_m: 1000.0,
+            s_m: vec![0.0, 500.0],
+            value_rad: vec![phi; 2],
+        },
+    });
+    let banked = Model::new(&v);
+    let x = straight_state(30.0);
+    let inp = Inputs {
+        steer_rad: 0.0,
+        accel_m_s2: 0.0,
+    };
+    let road = |bank_rad| RoadSample {
+        bank_rad,
+        e_psi_rad: e_psi,
+        ..RoadSample::default()
+    };
+    let (p0, _) = plant.rhs(&x, &inp, &road(0.0));
+    let (p1, _) = plant.rhs(&x, &inp, &road(phi));
+    let x6 = [x[sx::VX], x[sx::VY], x[sx::R], e_psi, 0.0, 100.0];
+    let u = [inp.steer_rad, inp.accel_m_s2];
+    let r0 = crate::vehicle::ConstantRoad::default();
+    let (m0, m1) = (flat.f(&r0, &x6, &u), banked.f(&r0, &x6, &u));
+    let gb = G_M_S2 * phi.sin();
+    let want = [gb * e_psi.sin(), gb * e_psi.cos()];
+    let plant_d = [p1[sx::VX] - p0[sx::VX], p1[sx::VY] - p0[sx::VY]];
+    let model_d = [m1[0] - m0[0], m1[1] - m0[1]];
+    for j in 0..2 {
+        assert!(
+            (plant_d[j] - want[j]).abs() < 1e-3 * gb,
+            "plant {j}: {} vs {}",
+            plant_d[j],
+            want[j]
+        );
+        assert!(
+            (model_d[j] - want[j]).abs() < 1e-3 * gb,
+            "model {j}: {} vs {}",
+            model_d[j],
+            want[j]
+        );
+    }
+    assert!((model_d[0].hypot(model_d[1]) - gb).abs() < 1e-3 * gb);
+}
+
+#[test]
 fn bank_model_matches_the_plant_in_a_banked_corner() {
     // A corner at 9 m/s^2 on a road banked into it by 0.05 rad: the plant's lateral gravity
     // `g sin phi` and its load `m (g cos phi + vx r tan phi)`. The model's `road_bank` must
