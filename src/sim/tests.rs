@@ -460,16 +460,11 @@ fn combined_slip_model_matches_the_plant_when_braking_beyond_the_rear_grip() {
     }
 }
 
-#[test]
-fn bank_gravity_is_seen_at_the_heading_error_in_model_and_plant() {
-    // Straight running (no slip, no yaw rate) on a road banked by 0.05 rad, the car turned
-    // 0.2 rad off the centre line: the bank's gravity `g sin phi` lies across the road, so
-    // the body sees `g sin phi sin e_psi` along it and `g sin phi cos e_psi` across it, in
-    // the plant and in the model's `road_bank`. The change's magnitude does not depend on
-    // the heading.
+/// The effect-free plant (the bank comes with its road sample), the model without a bank and
+/// the model with a constant `road_bank` of `phi` (rad).
+fn bank_pair(phi: f64) -> (TwoTrack, Model, Model) {
     let mut v = audi();
     v.effects = Default::default();
-    let (phi, e_psi) = (0.05f64, 0.2f64);
     let plant = TwoTrack::new(&v, &EffectsConfig::nominal(&v));
     let flat = Model::new(&v);
     v.effects.road_bank = Some(crate::vehicle::RoadProfile {
@@ -480,6 +475,18 @@ fn bank_gravity_is_seen_at_the_heading_error_in_model_and_plant() {
         },
     });
     let banked = Model::new(&v);
+    (plant, flat, banked)
+}
+
+#[test]
+fn bank_gravity_is_seen_at_the_heading_error_in_model_and_plant() {
+    // Straight running (no slip, no yaw rate) on a road banked by 0.05 rad, the car turned
+    // 0.2 rad off the centre line: the bank's gravity `g sin phi` lies across the road, so
+    // the body sees `g sin phi sin e_psi` along it and `g sin phi cos e_psi` across it, in
+    // the plant and in the model's `road_bank`. The change's magnitude does not depend on
+    // the heading.
+    let (phi, e_psi) = (0.05f64, 0.2f64);
+    let (plant, flat, banked) = bank_pair(phi);
     let x = straight_state(30.0);
     let inp = Inputs {
         steer_rad: 0.0,
@@ -522,19 +529,8 @@ fn bank_model_matches_the_plant_in_a_banked_corner() {
     // A corner at 9 m/s^2 on a road banked into it by 0.05 rad: the plant's lateral gravity
     // `g sin phi` and its load `m (g cos phi + vx r tan phi)`. The model's `road_bank` must
     // change vy' and r' as the plant does; lateral gravity alone gives about half the change.
-    let mut v = audi();
-    v.effects = Default::default();
     let phi = 0.05;
-    let plant = TwoTrack::new(&v, &EffectsConfig::nominal(&v));
-    let flat = Model::new(&v);
-    v.effects.road_bank = Some(crate::vehicle::RoadProfile {
-        profile: crate::vehicle::Profile {
-            length_m: 1000.0,
-            s_m: vec![0.0, 500.0],
-            value_rad: vec![phi; 2],
-        },
-    });
-    let banked = Model::new(&v);
+    let (plant, flat, banked) = bank_pair(phi);
     let mut x = straight_state(30.0);
     x[sx::VY] = -0.3;
     x[sx::R] = 0.3;
