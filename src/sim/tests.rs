@@ -1271,3 +1271,71 @@ fn baseline_driver_laps_every_track_at_80_percent_of_the_grip_limit() {
         wall.elapsed().as_secs_f64()
     );
 }
+
+#[test]
+fn load_sensitivity_model_matches_the_plant_in_a_drifting_corner() {
+    // A corner at vx r = 9 m/s^2 with the car sliding (vy = -0.3 m/s), so the tyres deliver
+    // only about 6.4 m/s^2: the plant's roll transfer follows the tyres' force, and its uneven
+    // wheel loads turn the rolling resistance and the steered front forces into yaw moments.
+    // The model's `tire_load_sensitivity` must change vy' and r' as the plant does. The
+    // plant's roll share is set to the static load share the model assumes, and its roll
+    // states to their settled values (a fixed point of share * h * sum F_y / t).
+    let mut v = audi();
+    v.effects = Default::default();
+    let share = v.chassis.lr_m / v.wheelbase_m();
+    let spec = format!("none,-power_limit,tire_load_sensitivity:roll_share_front={share}");
+    let effects = fx(&spec);
+    let lt = effects.tire_load_sensitivity.unwrap();
+    let plant0 = TwoTrack::new(&v, &fx("none,-power_limit"));
+    let plant1 = TwoTrack::new(&v, &effects);
+    let flat = Model::new(&v);
+    let tw = v.chassis.track_width_m;
+    v.effects.tire_load_sensitivity = Some(crate::vehicle::TireLoadSensitivity {
+        k_load: lt.k_load,
+        track_width: tw,
+    });
+    let model1 = Model::new(&v);
+    let mut x = straight_state(30.0);
+    x[sx::VY] = -0.3;
+    x[sx::R] = 0.3;
+    let inp = Inputs {
+        steer_rad: 0.03,
+        accel_m_s2: 0.0,
+    };
+    let road = RoadSample::default();
+    for _ in 0..50 {
+        let (_, f) = plant1.rhs(&x, &inp, &road);
+        let total = v.chassis.h_cg_m * f.sum_f_n[1] / tw;
+        x[sx::DFZ_YF] = share * total;
+        x[sx::DFZ_YR] = (1.0 - share) * total;
+    }
+    // Without the effect the plant has no roll transfer.
+    let mut x0 = x;
+    x0[sx::DFZ_YF] = 0.0;
+    x0[sx::DFZ_YR] = 0.0;
+    let (p0, _) = plant0.rhs(&x0, &inp, &road);
+    let (p1, f1) = plant1.rhs(&x, &inp, &road);
+    let ay_tyres = f1.sum_f_n[1] / v.chassis.mass_kg;
+    assert!(
+        (ay_tyres - 9.0).abs() > 2.0,
+        "the case must separate sum F_y / m from vx r: {ay_tyres}"
+    );
+    let x6 = [x[sx::VX], x[sx::VY], x[sx::R], 0.0, 0.0, 100.0];
+    let u = [inp.steer_rad, inp.accel_m_s2];
+    let r0 = crate::vehicle::ConstantRoad::default();
+    let (m0, m1) = (flat.f(&r0, &x6, &u), model1.f(&r0, &x6, &u));
+    let plant_d = [p1[sx::VY] - p0[sx::VY], p1[sx::R] - p0[sx::R]];
+    let model_d = [m1[1] - m0[1], m1[2] - m0[2]];
+    // 2 %: the plant's transfer also carries the front wheels' rolling resistance across the
+    // road (`F_x sin delta`), which the model leaves out (0.1 % here). With the transfer taken
+    // from `vx r` and without the two yaw moments, the model's changes were 2.1 and 0.15 times
+    // the plant's.
+    for j in 0..2 {
+        assert!(
+            (model_d[j] - plant_d[j]).abs() < 0.02 * plant_d[j].abs(),
+            "state {j}: model {} vs plant {}",
+            model_d[j],
+            plant_d[j]
+        );
+    }
+}

@@ -27,8 +27,10 @@
 //! forces at the contact patches, while drag acts near the CoG's height and adds none, as in
 //! the plant), quasi-static or, with `tau_susp > 0`, following `a_x` through the
 //! suspension's first-order lag (as the plant's pitch does); `tire_load_sensitivity` splits each axle into two wheels with the lateral
-//! transfer `m a_y h_cg / t_w` (shared by the axles like the static load, `a_y ~ vx yaw_rate`)
-//! and lowers each wheel's friction `mu = mu0 (1 - k (F_z - F_z0) / F_z0)`; `combined_slip` scales
+//! transfer `m a_y h_cg / t_w` (shared by the axles like the static load, `a_y` the tyres'
+//! lateral force per mass, a fixed point as in the plant's roll), lowers each wheel's friction
+//! `mu = mu0 (1 - k (F_z - F_z0) / F_z0)` and adds the yaw moments of the uneven loads (the
+//! steered front wheels' unequal lateral forces, the rolling resistance split by load); `combined_slip` scales
 //! the lateral force by `(1 - (|F_x| / (mu F_z))^n)^(1/n)` with the drive force on the rear axle and
 //! the brake force split by `brake_balance_front`, each axle's `F_x` capped at
 //! [`FX_UTILISATION_MAX`] `mu F_z` (what is not delivered does not slow the car);
@@ -264,6 +266,20 @@ pub struct ModelOutput<T> {
     pub u_eff: [T; 2],
 }
 
+/// Passes of the fixed point between the lateral load transfer and the tyres' lateral force.
+const FIXED_POINT_PASSES: usize = 3;
+
+/// Tyre forces of one evaluation.
+struct TyreForces<T> {
+    /// Front and rear lateral axle forces (N).
+    fyf: T,
+    fyr: T,
+    /// Longitudinal acceleration the tyres deliver (m/s^2).
+    ax_tyre: T,
+    /// The front-left wheel's share of the front axle's force (1).
+    left_share_front: T,
+}
+
 /// The nominal (possibly augmented) model of one vehicle.
 #[derive(Debug, Clone)]
 pub struct Model {
@@ -415,88 +431,127 @@ impl Model {
             fzr += dfz;
         }
 
-        // Peak forces per axle (friction times load, per wheel when loads differ left/right).
-        let peak = |tire: &TireParams<T>, fz_axle: T, fz0_axle: T, share: T| -> T {
-            match &p.load_sensitivity {
-                None => tire.mu.clone() * fz_axle,
-                Some((k, tw)) => {
-                    let ay = vx.clone() * r.clone();
-                    let dfz = share * m.clone() * ay * p.h_cg_m.clone() / tw.clone();
-                    let fz0 = fz0_axle * 0.5;
-                    let half = fz_axle * 0.5;
-                    let wheel = |fzi: T| {
-                        let fzi = if fzi.re() > 0.0 { fzi } else { T::from(0.0) };
-                        tire.mu.clone()
-                            * (T::from(1.0) - k.clone() * (fzi.clone() - fz0.clone()) / fz0.clone())
-                            * fzi
-                    };
-                    wheel(half.clone() + dfz.clone()) + wheel(half - dfz)
+        // Tyre forces for a lateral load transfer driven by the tyres' lateral acceleration
+        // `ay_t` (m/s^2; only `tire_load_sensitivity` uses it).
+        let tyres = |ay_t: &T| -> TyreForces<T> {
+            // Peak forces per axle (friction times load, per wheel when loads differ left/right),
+            // with the left wheel's share of it.
+            let peak = |tire: &TireParams<T>, fz_axle: T, fz0_axle: T, share: T| -> (T, T) {
+                match &p.load_sensitivity {
+                    None => (tire.mu.clone() * fz_axle, T::from(0.5)),
+                    Some((k, tw)) => {
+                        // A leftward acceleration loads the right (outer) wheel.
+                        let dfz = share * m.clone() * ay_t.clone() * p.h_cg_m.clone() / tw.clone();
+                        let fz0 = fz0_axle * 0.5;
+                        let half = fz_axle * 0.5;
+                        let wheel = |fzi: T| {
+                            let fzi = if fzi.re() > 0.0 { fzi } else { T::from(0.0) };
+                            tire.mu.clone()
+                                * (T::from(1.0)
+                                    - k.clone() * (fzi.clone() - fz0.clone()) / fz0.clone())
+                                * fzi
+                        };
+                        let left = wheel(half.clone() - dfz.clone());
+                        let total = left.clone() + wheel(half + dfz);
+                        let share_left = if total.re() > 0.0 {
+                            left / total.clone()
+                        } else {
+                            T::from(0.5)
+                        };
+                        (total, share_left)
+                    }
                 }
+            };
+            let share_f = p.lr_m.clone() / l.clone();
+            let share_r = p.lf_m.clone() / l.clone();
+            let (df, left_f) = peak(&p.front, fzf.clone(), fz_static_f.clone(), share_f);
+            let (dr, _) = peak(&p.rear, fzr.clone(), fz_static_r.clone(), share_r);
+            let shape = |t: &TireParams<T>, a: &T| {
+                let ba = t.b.clone() * a.clone();
+                let arg = ba.clone() - t.e.clone() * (ba.clone() - ba.atan());
+                (t.c.clone() * arg.atan()).sin()
+            };
+            let mut fyf = df.clone() * shape(&p.front, &alpha[0]);
+            let mut fyr = dr.clone() * shape(&p.rear, &alpha[1]);
+            // Longitudinal acceleration the tyres deliver (the demand unless combined slip caps
+            // it).
+            let mut ax_tyre = ax.clone();
+            if let Some(n) = &p.ellipse_exponent {
+                let (fxf, fxr) = if ax.re() >= 0.0 {
+                    (T::from(0.0), m.clone() * ax.clone())
+                } else {
+                    (
+                        m.clone() * ax.clone() * self.brake_balance_front,
+                        m.clone() * ax.clone() * (1.0 - self.brake_balance_front),
+                    )
+                };
+                // An axle delivers at most FX_UTILISATION_MAX of its grip (ABS and traction
+                // control); a demand beyond it (rear-biased braking) is not delivered, and the
+                // lateral capacity left is that of the capped force, not zero.
+                let cap = |fx: T, peak: &T| -> T {
+                    let lim = peak.clone() * FX_UTILISATION_MAX;
+                    if fx.re() > lim.re() {
+                        lim
+                    } else if fx.re() < -lim.re() {
+                        -lim
+                    } else {
+                        fx
+                    }
+                };
+                let (fxf_c, fxr_c) = (cap(fxf.clone(), &df), cap(fxr.clone(), &dr));
+                ax_tyre += (fxf_c.clone() - fxf + fxr_c.clone() - fxr) / m.clone();
+                let factor = |fx: T, peak: T| -> T {
+                    if peak.re() <= 0.0 {
+                        // An unloaded axle has no lateral capacity left (and 0/0 below).
+                        return T::from(0.0);
+                    }
+                    let ratio = (fx / peak).abs();
+                    if ratio.re() <= 1e-12 {
+                        T::from(1.0)
+                    } else {
+                        // (1 - ratio^n)^(1/n), with n possibly a dual number; ratio <= 0.95.
+                        let rn = (ratio.ln() * n.clone()).exp();
+                        ((T::from(1.0) - rn).ln() / n.clone()).exp()
+                    }
+                };
+                fyf *= factor(fxf_c, df.clone());
+                fyr *= factor(fxr_c, dr.clone());
+            }
+            TyreForces {
+                fyf,
+                fyr,
+                ax_tyre,
+                left_share_front: left_f,
             }
         };
-        let share_f = p.lr_m.clone() / l.clone();
-        let share_r = p.lf_m.clone() / l.clone();
-        let df = peak(&p.front, fzf.clone(), fz_static_f, share_f);
-        let dr = peak(&p.rear, fzr.clone(), fz_static_r, share_r);
-        let shape = |t: &TireParams<T>, a: &T| {
-            let ba = t.b.clone() * a.clone();
-            let arg = ba.clone() - t.e.clone() * (ba.clone() - ba.atan());
-            (t.c.clone() * arg.atan()).sin()
-        };
-        let mut fyf = df.clone() * shape(&p.front, &alpha[0]);
-        let mut fyr = dr.clone() * shape(&p.rear, &alpha[1]);
-        // Longitudinal acceleration the tyres deliver (the demand unless combined slip caps it).
-        let mut ax_tyre = ax.clone();
-        if let Some(n) = &p.ellipse_exponent {
-            let (fxf, fxr) = if ax.re() >= 0.0 {
-                (T::from(0.0), m.clone() * ax.clone())
-            } else {
-                (
-                    m.clone() * ax.clone() * self.brake_balance_front,
-                    m.clone() * ax.clone() * (1.0 - self.brake_balance_front),
-                )
-            };
-            // An axle delivers at most FX_UTILISATION_MAX of its grip (ABS and traction
-            // control); a demand beyond it (rear-biased braking) is not delivered, and the
-            // lateral capacity left is that of the capped force, not zero.
-            let cap = |fx: T, peak: &T| -> T {
-                let lim = peak.clone() * FX_UTILISATION_MAX;
-                if fx.re() > lim.re() {
-                    lim
-                } else if fx.re() < -lim.re() {
-                    -lim
-                } else {
-                    fx
-                }
-            };
-            let (fxf_c, fxr_c) = (cap(fxf.clone(), &df), cap(fxr.clone(), &dr));
-            ax_tyre += (fxf_c.clone() - fxf + fxr_c.clone() - fxr) / m.clone();
-            let factor = |fx: T, peak: T| -> T {
-                if peak.re() <= 0.0 {
-                    // An unloaded axle has no lateral capacity left (and 0/0 below).
-                    return T::from(0.0);
-                }
-                let ratio = (fx / peak).abs();
-                if ratio.re() <= 1e-12 {
-                    T::from(1.0)
-                } else {
-                    // (1 - ratio^n)^(1/n), with n possibly a dual number; ratio <= 0.95.
-                    let rn = (ratio.ln() * n.clone()).exp();
-                    ((T::from(1.0) - rn).ln() / n.clone()).exp()
-                }
-            };
-            fyf *= factor(fxf_c, df.clone());
-            fyr *= factor(fxr_c, dr.clone());
+        let (sd, cd) = (delta.sin(), delta.cos());
+        let mut ay_t = vx.clone() * r.clone();
+        let mut tf = tyres(&ay_t);
+        if p.load_sensitivity.is_some() {
+            // The plant's roll transfer follows the tyres' own lateral force (`sum F_y / m`), not
+            // `vx r`: in a drifting corner the two differ by a third and the grip lost goes with
+            // the transfer's square. A fixed point: the transfer changes the force by a few per
+            // cent, so the passes contract fast (and the derivatives follow); the physics test
+            // against the plant's settled roll agrees to 0.1 % after three.
+            for _ in 0..FIXED_POINT_PASSES {
+                ay_t = (tf.fyf.clone() * cd.clone() + tf.fyr.clone()) / m.clone();
+                tf = tyres(&ay_t);
+            }
         }
+        let TyreForces {
+            fyf,
+            fyr,
+            ax_tyre,
+            left_share_front,
+        } = tf;
 
         let theta = match &self.grade_profile {
             Some(pr) => pr.eval_dual(s.clone()),
             None => road.grade(&s),
         };
         let kappa = road.curvature(&s);
-        let (sd, cd) = (delta.sin(), delta.cos());
         let mut dvx = ax_tyre.clone()
-            - (fyf.clone() * sd + p.rx_n.clone() + drag) / m.clone()
+            - (fyf.clone() * sd.clone() + p.rx_n.clone() + drag) / m.clone()
             - theta.sin() * g
             + r.clone() * vy.clone();
         if vx.re() <= 0.0 {
@@ -514,8 +569,21 @@ impl Model {
             }
             dvy += gb * epsi.clone().cos();
         }
-        let dr_ = (p.lf_m.clone() * fyf.clone() * cd - p.lr_m.clone() * fyr.clone())
-            / p.izz_kg_m2.clone();
+        let mut mz = p.lf_m.clone() * fyf.clone() * cd - p.lr_m.clone() * fyr.clone();
+        if let Some((_, tw)) = &p.load_sensitivity {
+            // Uneven left/right loads make two yaw moments a single track lacks (as in the
+            // two-track plant): the steered front wheels' unequal lateral forces have unequal
+            // components along the car, and the rolling resistance, split by wheel load, pulls
+            // more on the outer side. The latter is `-R_x m a_y h / F_z,total` (the loads'
+            // moment about the centre line is `-m a_y h`).
+            let half = tw.clone() * 0.5;
+            mz += half * sd * fyf.clone() * (left_share_front * 2.0 - 1.0);
+            if vx.re() > 0.0 {
+                mz -= p.rx_n.clone() * m.clone() * ay_t * p.h_cg_m.clone()
+                    / (fzf.clone() + fzr.clone());
+            }
+        }
+        let dr_ = mz / p.izz_kg_m2.clone();
         let (se, ce) = (epsi.sin(), epsi.cos());
         let sdot = (vx.clone() * ce.clone() - vy.clone() * se.clone())
             / (T::from(1.0) - kappa.clone() * ey);
