@@ -194,6 +194,23 @@ impl Effect {
         }
     }
 
+    /// Nominal parameters freed with the effect's own even when it is screened (the others
+    /// are held at their identified values until the joint fit).
+    ///
+    /// A lower friction at high load is what the nominal identification already fitted as a
+    /// lower `mu` (and a steeper `B` for the same cornering stiffness), and the yaw moments of
+    /// the uneven wheel loads as a different yaw inertia: with those held, `k_load` has nothing
+    /// left to explain and fits 0. Freed, it takes the grip loss back from them (laps with it
+    /// hidden: `k_load` 0 with them held, 0 with the tyres alone freed, 0.095 with the tyres
+    /// and the inertia; truth 0.12).
+    pub fn screened_with(self) -> &'static [ParamId] {
+        use ParamId::*;
+        match self {
+            Self::TireLoadSensitivity => &[Izz, FrontB, FrontMu, RearB, RearMu],
+            _ => &[],
+        }
+    }
+
     /// `v` with the effect's table added at a neutral starting point (model-parameter effects).
     ///
     /// Starts are generic, not the plant's values: `cl_a` 0.5 m^2 with the static front share

@@ -1120,9 +1120,22 @@ fn fit_candidate(
             let start = effect.augment(base, ctx.p_start_w);
             // Screening: the effect's own parameters on the identified base; the joint fit
             // frees the nominal parameters with them.
-            let mut free = if joint { nominal.clone() } else { Vec::new() };
+            let mut free = if joint {
+                nominal.clone()
+            } else {
+                effect
+                    .screened_with()
+                    .iter()
+                    .copied()
+                    .filter(|p| nominal.contains(p))
+                    .collect()
+            };
             free.extend(&ids);
-            let r = ctx.identify(&start, &free, true, effect.name())?;
+            // A screening that frees nominal parameters uses the equation error only: the
+            // simulation-error refinement of six parameters costs more than all the other
+            // candidates' screenings together, and the joint fit refines it anyway.
+            let shooting = joint || effect.screened_with().is_empty();
+            let r = ctx.identify(&start, &free, shooting, effect.name())?;
             let params = effect_params(&r, effect, &ids, &mut at_bound);
             (r.vehicle, params, ids.len())
         }

@@ -300,7 +300,6 @@ fn hidden_load_transfer_longitudinal() {
     check_effect("load_transfer_longitudinal");
 }
 #[test]
-#[ignore = "issue 9 known failure: nothing named (aero_downforce scores 63 with its balance at the bound 1, so it is not significant). k_load fits 0 even when it is freed jointly with the tyres (`pitwall sysid --free izz,tire...,k_load`): the nominal identification absorbs the effect as lower friction and a steeper B, and that fits the equation error better (dvy RMS 0.273 m/s^2) than the model at the plant's own tyres with k_load = 0.12 (0.280), so the model's load-sensitivity term does not reproduce the plant's (lagged roll transfer, per-wheel loads). Same at 0.9 of the grip limit"]
 fn hidden_tire_load_sensitivity() {
     check_effect("tire_load_sensitivity");
 }
