@@ -17,6 +17,9 @@ use crate::vehicle::{
     VehicleParams,
 };
 
+/// Iterations of the simulation-error refinement in each identification.
+const SHOOTING_ITERS: u64 = 20;
+
 /// Settings of the diagnosis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DiagnoseConfig {
@@ -246,15 +249,17 @@ impl Ctx<'_> {
         eval::sim_residuals(self.data, &Model::new(v), &self.hold, self.horizon)
     }
 
-    fn sysid_config(&self, shooting: bool) -> SysidConfig {
+    /// Sysid settings, with `shooting_iters` iterations of the simulation-error refinement
+    /// (`None`: none).
+    fn sysid_config(&self, shooting_iters: Option<u64>) -> SysidConfig {
         SysidConfig {
             min_speed_m_s: self.config.min_speed_m_s,
             holdout: Holdout::Laps(self.holdout.clone()),
             max_iters: self.config.max_iters,
             reweight_passes: 1,
-            shooting: shooting.then_some(ShootingConfig {
+            shooting: shooting_iters.map(|max_iters| ShootingConfig {
                 horizon_s: 1.0,
-                max_iters: 20,
+                max_iters,
             }),
             ..Default::default()
         }
@@ -267,7 +272,17 @@ impl Ctx<'_> {
         shooting: bool,
         stage: &str,
     ) -> Result<sysid::SysidResult, DiagnoseError> {
-        sysid::identify(self.data, v, free, &self.sysid_config(shooting)).map_err(|source| {
+        self.identify_with(v, free, shooting.then_some(SHOOTING_ITERS), stage)
+    }
+
+    fn identify_with(
+        &self,
+        v: &VehicleParams,
+        free: &[ParamId],
+        shooting_iters: Option<u64>,
+        stage: &str,
+    ) -> Result<sysid::SysidResult, DiagnoseError> {
+        sysid::identify(self.data, v, free, &self.sysid_config(shooting_iters)).map_err(|source| {
             DiagnoseError::Sysid {
                 stage: stage.into(),
                 source,
@@ -1131,11 +1146,14 @@ fn fit_candidate(
                     .collect()
             };
             free.extend(&ids);
-            // A screening that frees nominal parameters uses the equation error only: the
-            // simulation-error refinement of six parameters costs more than all the other
-            // candidates' screenings together, and the joint fit refines it anyway.
-            let shooting = joint || effect.screened_with().is_empty();
-            let r = ctx.identify(&start, &free, shooting, effect.name())?;
+            // A screening that frees nominal parameters uses the equation error only; the
+            // joint fit refines it. The simulation-error refinement of six parameters costs
+            // more than all the other candidates' screenings together (the diagnosis bench:
+            // 58 s without it, 68 s with one iteration, 78 s with four, 120 s with twenty).
+            // Without it the screening misses the effect on laps at 0.7 of the grip limit
+            // (the yaw inertia goes a third off), which one iteration would find.
+            let iters = (joint || effect.screened_with().is_empty()).then_some(SHOOTING_ITERS);
+            let r = ctx.identify_with(&start, &free, iters, effect.name())?;
             let params = effect_params(&r, effect, &ids, &mut at_bound);
             (r.vehicle, params, ids.len())
         }

@@ -524,13 +524,9 @@ fn bank_gravity_is_seen_at_the_heading_error_in_model_and_plant() {
     assert!((model_d[0].hypot(model_d[1]) - gb).abs() < 1e-3 * gb);
 }
 
-#[test]
-fn bank_model_matches_the_plant_in_a_banked_corner() {
-    // A corner at 9 m/s^2 on a road banked into it by 0.05 rad: the plant's lateral gravity
-    // `g sin phi` and its load `m (g cos phi + vx r tan phi)`. The model's `road_bank` must
-    // change vy' and r' as the plant does; lateral gravity alone gives about half the change.
-    let phi = 0.05;
-    let (plant, flat, banked) = bank_pair(phi);
+/// A left-hand corner at `vx r` = 9 m/s^2 with the car sliding (`vy` = -0.3 m/s), steer
+/// 0.03 rad, no drive: the tyres deliver less than `vx r`.
+fn drifting_corner() -> (State, Inputs) {
     let mut x = straight_state(30.0);
     x[sx::VY] = -0.3;
     x[sx::R] = 0.3;
@@ -538,6 +534,17 @@ fn bank_model_matches_the_plant_in_a_banked_corner() {
         steer_rad: 0.03,
         accel_m_s2: 0.0,
     };
+    (x, inp)
+}
+
+#[test]
+fn bank_model_matches_the_plant_in_a_banked_corner() {
+    // A corner at 9 m/s^2 on a road banked into it by 0.05 rad: the plant's lateral gravity
+    // `g sin phi` and its load `m (g cos phi + vx r tan phi)`. The model's `road_bank` must
+    // change vy' and r' as the plant does; lateral gravity alone gives about half the change.
+    let phi = 0.05;
+    let (plant, flat, banked) = bank_pair(phi);
+    let (mut x, inp) = drifting_corner();
     let road = |bank_rad| RoadSample {
         bank_rad,
         ..RoadSample::default()
@@ -1295,13 +1302,7 @@ fn load_sensitivity_model_matches_the_plant_in_a_drifting_corner() {
         track_width: tw,
     });
     let model1 = Model::new(&v);
-    let mut x = straight_state(30.0);
-    x[sx::VY] = -0.3;
-    x[sx::R] = 0.3;
-    let inp = Inputs {
-        steer_rad: 0.03,
-        accel_m_s2: 0.0,
-    };
+    let (mut x, inp) = drifting_corner();
     let road = RoadSample::default();
     for _ in 0..50 {
         let (_, f) = plant1.rhs(&x, &inp, &road);
