@@ -544,7 +544,7 @@ fn bank_model_matches_the_plant_in_a_banked_corner() {
     // change vy' and r' as the plant does; lateral gravity alone gives about half the change.
     let phi = 0.05;
     let (plant, flat, banked) = bank_pair(phi);
-    let (mut x, inp) = drifting_corner();
+    let (x, inp) = drifting_corner();
     let road = |bank_rad| RoadSample {
         bank_rad,
         ..RoadSample::default()
