@@ -17,6 +17,12 @@ pub struct SampledRoad {
     s_m: Vec<f64>,
     kappa_1_m: Vec<f64>,
     grade_rad: Vec<f64>,
+    /// Lookup grid: `cell_start[c]` is the last sample at or before `s_m[0] + c * cell_m`.
+    /// A model evaluation looks the road up twice, and a binary search over a few laps'
+    /// samples was a fifth of a diagnosis's time; the grid has about one sample per cell, so
+    /// the scan from its entry is a step or two.
+    cell_start: Vec<usize>,
+    cell_m: f64,
 }
 
 impl SampledRoad {
@@ -34,6 +40,8 @@ impl SampledRoad {
             s_m: Vec::with_capacity(idx.len()),
             kappa_1_m: Vec::with_capacity(idx.len()),
             grade_rad: Vec::with_capacity(idx.len()),
+            cell_start: Vec::new(),
+            cell_m: 1.0,
         };
         for i in idx {
             if out.s_m.last().is_some_and(|&l| s_m[i] - l < 1e-3) {
@@ -43,7 +51,34 @@ impl SampledRoad {
             out.kappa_1_m.push(kappa_1_m[i]);
             out.grade_rad.push(grade_rad[i]);
         }
+        let n = out.s_m.len();
+        if n >= 2 {
+            let (s0, span) = (out.s_m[0], out.s_m[n - 1] - out.s_m[0]);
+            out.cell_m = span / n as f64;
+            out.cell_start = (0..n)
+                .map(|c| {
+                    let at = s0 + c as f64 * out.cell_m;
+                    out.s_m.partition_point(|&k| k <= at).max(1) - 1
+                })
+                .collect();
+        }
         out
+    }
+
+    /// Index `i` of the interval `[s_m[i], s_m[i + 1])` holding `sr`, for `s_m[0] < sr <
+    /// s_m[n - 1]`: the same as `partition_point(|k| k <= sr) - 1`.
+    fn interval(&self, sr: f64) -> usize {
+        let n = self.s_m.len();
+        let c = (((sr - self.s_m[0]) / self.cell_m) as usize).min(self.cell_start.len() - 1);
+        let mut i = self.cell_start[c];
+        // The cell's start is rounded: step back if it is past `sr`, then forward.
+        while i > 0 && self.s_m[i] > sr {
+            i -= 1;
+        }
+        while i + 2 < n && self.s_m[i + 1] <= sr {
+            i += 1;
+        }
+        i
     }
 
     fn eval<T: DualNum<f64>>(&self, v: &[f64], s: &T) -> T {
@@ -60,7 +95,7 @@ impl SampledRoad {
         if sr >= self.s_m[n - 1] {
             return T::from(v[n - 1]);
         }
-        let i = self.s_m.partition_point(|&k| k <= sr) - 1;
+        let i = self.interval(sr);
         let slope = (v[i + 1] - v[i]) / (self.s_m[i + 1] - self.s_m[i]);
         (s.clone() - self.s_m[i]) * slope + v[i]
     }
@@ -97,6 +132,29 @@ mod tests {
         // Beyond the ends the values are held, the slope is zero.
         let k = road.curvature(&Dual64::new(30.0, 1.0));
         assert_eq!((k.re, k.eps), (-0.01, 0.0));
+    }
+
+    #[test]
+    fn grid_lookup_finds_the_binary_search_interval() {
+        // Uneven spacing (a car slowing and speeding up), lookups on, between and near samples.
+        let s: Vec<f64> = (0..500)
+            .map(|k| {
+                let k = k as f64;
+                k * (1.0 + 0.9 * (k * 0.05).sin())
+            })
+            .collect();
+        let road = SampledRoad::new(&s, &vec![0.0; s.len()], &vec![0.0; s.len()]);
+        let (lo, hi) = (road.s_m[0], road.s_m[road.s_m.len() - 1]);
+        let mut probes: Vec<f64> = road
+            .s_m
+            .iter()
+            .flat_map(|&x| [x, x + 1e-9, x - 1e-9])
+            .collect();
+        probes.extend((0..10_000).map(|k| lo + (hi - lo) * (k as f64 + 0.5) / 10_000.0));
+        for sr in probes.into_iter().filter(|&x| x > lo && x < hi) {
+            let want = road.s_m.partition_point(|&k| k <= sr) - 1;
+            assert_eq!(road.interval(sr), want, "s = {sr}");
+        }
     }
 
     #[test]
