@@ -156,6 +156,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         shooting: (args.shooting_horizon > 0.0).then_some(ShootingConfig {
             horizon_s: args.shooting_horizon,
             max_iters: 30,
+            window_stride: 1,
         }),
         ..Default::default()
     };

@@ -20,6 +20,10 @@ use crate::vehicle::{
 /// Iterations of the simulation-error refinement in each identification.
 const SHOOTING_ITERS: u64 = 20;
 
+/// Iterations and window stride of the simulation-error refinement in a screening that frees
+/// nominal parameters (`Effect::screened_with`).
+const SCREENING_SHOOTING: (u64, usize) = (1, 2);
+
 /// Settings of the diagnosis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DiagnoseConfig {
@@ -249,17 +253,18 @@ impl Ctx<'_> {
         eval::sim_residuals(self.data, &Model::new(v), &self.hold, self.horizon)
     }
 
-    /// Sysid settings, with `shooting_iters` iterations of the simulation-error refinement
+    /// Sysid settings, with the simulation-error refinement's iterations and window stride
     /// (`None`: none).
-    fn sysid_config(&self, shooting_iters: Option<u64>) -> SysidConfig {
+    fn sysid_config(&self, shooting: Option<(u64, usize)>) -> SysidConfig {
         SysidConfig {
             min_speed_m_s: self.config.min_speed_m_s,
             holdout: Holdout::Laps(self.holdout.clone()),
             max_iters: self.config.max_iters,
             reweight_passes: 1,
-            shooting: shooting_iters.map(|max_iters| ShootingConfig {
+            shooting: shooting.map(|(max_iters, window_stride)| ShootingConfig {
                 horizon_s: 1.0,
                 max_iters,
+                window_stride,
             }),
             ..Default::default()
         }
@@ -272,17 +277,17 @@ impl Ctx<'_> {
         shooting: bool,
         stage: &str,
     ) -> Result<sysid::SysidResult, DiagnoseError> {
-        self.identify_with(v, free, shooting.then_some(SHOOTING_ITERS), stage)
+        self.identify_with(v, free, shooting.then_some((SHOOTING_ITERS, 1)), stage)
     }
 
     fn identify_with(
         &self,
         v: &VehicleParams,
         free: &[ParamId],
-        shooting_iters: Option<u64>,
+        shooting: Option<(u64, usize)>,
         stage: &str,
     ) -> Result<sysid::SysidResult, DiagnoseError> {
-        sysid::identify(self.data, v, free, &self.sysid_config(shooting_iters)).map_err(|source| {
+        sysid::identify(self.data, v, free, &self.sysid_config(shooting)).map_err(|source| {
             DiagnoseError::Sysid {
                 stage: stage.into(),
                 source,
@@ -1146,13 +1151,18 @@ fn fit_candidate(
                     .collect()
             };
             free.extend(&ids);
-            // A screening that frees nominal parameters uses the equation error only; the
-            // joint fit refines it. The simulation-error refinement of six parameters costs
-            // more than all the other candidates' screenings together (the diagnosis bench:
-            // 58 s without it, 68 s with one iteration, 78 s with four, 120 s with twenty).
-            // Without it the screening misses the effect on laps at 0.7 of the grip limit
-            // (the yaw inertia goes a third off), which one iteration would find.
-            let iters = (joint || effect.screened_with().is_empty()).then_some(SHOOTING_ITERS);
+            // A screening that frees nominal parameters takes one iteration of the
+            // simulation-error refinement on every other window; the joint fit refines it. The
+            // full refinement of six parameters costs more than all the other candidates'
+            // screenings together (the diagnosis bench: 120 s with it, 55 s with this one
+            // iteration, 51 s with the equation error alone). The equation error alone misses
+            // the effect on laps at 0.7 of the grip limit (it sends the yaw inertia a third
+            // off); this iteration names it.
+            let iters = if joint || effect.screened_with().is_empty() {
+                Some((SHOOTING_ITERS, 1))
+            } else {
+                Some(SCREENING_SHOOTING)
+            };
             let r = ctx.identify_with(&start, &free, iters, effect.name())?;
             let params = effect_params(&r, effect, &ids, &mut at_bound);
             (r.vehicle, params, ids.len())

@@ -40,6 +40,13 @@ pub struct ShootingConfig {
     pub horizon_s: f64,
     /// Iterations of the solver; default 30.
     pub max_iters: u64,
+    /// Every how many windows one is used (1: all); a screening's coarser, cheaper pass.
+    #[serde(default = "one")]
+    pub window_stride: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Settings of the identification.
@@ -87,6 +94,7 @@ impl Default for SysidConfig {
             shooting: Some(ShootingConfig {
                 horizon_s: 1.0,
                 max_iters: 30,
+                window_stride: 1,
             }),
             samples_per_param: 20,
             tol_cost_rel: 1e-10,
@@ -716,7 +724,10 @@ pub fn identify(
     if let Some(sh) = &config.shooting {
         let step = data.sample_step_s().unwrap_or(0.05);
         let horizon = ((sh.horizon_s / step).round() as usize).max(2);
-        let windows = shooting_windows(&train, horizon);
+        let windows: Windows = shooting_windows(&train, horizon)
+            .into_iter()
+            .step_by(sh.window_stride.max(1))
+            .collect();
         let unit_weights = || MultipleShooting {
             model: &model,
             base: base.clone(),

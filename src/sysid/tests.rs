@@ -405,6 +405,7 @@ fn shooting_refinement_keeps_a_noise_free_fit_at_the_truth() {
         shooting: Some(ShootingConfig {
             horizon_s: 1.0,
             max_iters: 30,
+            window_stride: 1,
         }),
         ..Default::default()
     };
