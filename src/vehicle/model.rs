@@ -431,6 +431,14 @@ impl Model {
             fzr += dfz;
         }
 
+        // The Pacejka shape of each axle's slip, outside the load-transfer fixed point (it
+        // does not depend on the loads).
+        let shape = |t: &TireParams<T>, a: &T| {
+            let ba = t.b.clone() * a.clone();
+            let arg = ba.clone() - t.e.clone() * (ba.clone() - ba.atan());
+            (t.c.clone() * arg.atan()).sin()
+        };
+        let (shape_f, shape_r) = (shape(&p.front, &alpha[0]), shape(&p.rear, &alpha[1]));
         // Tyre forces for a lateral load transfer driven by the tyres' lateral acceleration
         // `ay_t` (m/s^2; only `tire_load_sensitivity` uses it).
         let tyres = |ay_t: &T| -> TyreForces<T> {
@@ -466,13 +474,8 @@ impl Model {
             let share_r = p.lf_m.clone() / l.clone();
             let (df, left_f) = peak(&p.front, fzf.clone(), fz_static_f.clone(), share_f);
             let (dr, _) = peak(&p.rear, fzr.clone(), fz_static_r.clone(), share_r);
-            let shape = |t: &TireParams<T>, a: &T| {
-                let ba = t.b.clone() * a.clone();
-                let arg = ba.clone() - t.e.clone() * (ba.clone() - ba.atan());
-                (t.c.clone() * arg.atan()).sin()
-            };
-            let mut fyf = df.clone() * shape(&p.front, &alpha[0]);
-            let mut fyr = dr.clone() * shape(&p.rear, &alpha[1]);
+            let mut fyf = df.clone() * shape_f.clone();
+            let mut fyr = dr.clone() * shape_r.clone();
             // Longitudinal acceleration the tyres deliver (the demand unless combined slip caps
             // it).
             let mut ax_tyre = ax.clone();
