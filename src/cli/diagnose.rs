@@ -8,6 +8,7 @@ use serde_json::json;
 
 use pitwall::artefact::Header;
 use pitwall::diagnose::{self, DiagnoseConfig, Effect};
+use pitwall::log::{ColumnMap, ProcessConfig, ReadOptions};
 use pitwall::residual::io as rio;
 use pitwall::track::Track;
 use pitwall::vehicle::VehicleParams;
@@ -16,12 +17,20 @@ use pitwall::vehicle::VehicleParams;
 /// (../shared/spec/EFFECTS.md), add it with fitted magnitude and show the gap shrink.
 #[derive(Debug, clap::Args)]
 pub struct Args {
-    /// Lap table (Parquet, from `pitwall ingest`).
+    /// Lap table (Parquet, from `pitwall ingest`) or any log `pitwall ingest` reads (MCAP,
+    /// rosbag2 directory, CSV or Parquet log), which is then ingested with ingest's defaults
+    /// (20 Hz); run `pitwall ingest` first for other rates, filters or topics.
     pub laps: PathBuf,
-    /// Track CSV the laps were driven on (for the profiles' period and the track map)
-    /// [default: the built-in circuit].
+    /// Track CSV the laps were driven on (for ingesting a log, the profiles' period and the
+    /// track map) [default: the built-in circuit].
     #[arg(long)]
     pub track: Option<PathBuf>,
+    /// Column map (TOML) for a CSV/Parquet log with other names or units (as for ingest).
+    #[arg(long)]
+    pub columns: Option<PathBuf>,
+    /// Keep the partial laps of a log without a complete lap (as for ingest).
+    #[arg(long)]
+    pub allow_partial: bool,
     /// Nominal vehicle file [default: data/vehicles/audi-tt-cup.toml, built in].
     #[arg(long)]
     pub vehicle: Option<PathBuf>,
@@ -61,8 +70,36 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     })?;
     let vehicle = VehicleParams::load_or_default(args.vehicle.as_deref())
         .context("loading the vehicle file")?;
-    let data = rio::read_lap_table(&args.laps)
-        .with_context(|| format!("reading the lap table {}", args.laps.display()))?;
+    let read = ReadOptions {
+        columns: args
+            .columns
+            .as_deref()
+            .map(ColumnMap::load)
+            .transpose()
+            .context("loading the column map")?,
+        ..Default::default()
+    };
+    let process = ProcessConfig {
+        allow_partial: args.allow_partial,
+        ..Default::default()
+    };
+    let (data, source) =
+        rio::read_laps_or_log(&args.laps, &track, &read, &process).with_context(|| {
+            format!(
+                "reading {} (a lap table or a log ingest reads)",
+                args.laps.display()
+            )
+        })?;
+    if let rio::LapsSource::Log { warnings } = &source {
+        eprintln!(
+            "{} is a log: ingested on the fly ({} rows)",
+            args.laps.display(),
+            data.t_s.len()
+        );
+        for w in warnings {
+            eprintln!("warning: {w}");
+        }
+    }
     let mut config = DiagnoseConfig::new(track.length_m());
     config.max_effects = args.max_effects;
     config.min_speed_m_s = args.min_speed;
@@ -89,9 +126,14 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
 
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let mut inputs: Vec<PathBuf> = vec![args.laps.clone()];
+    let mut inputs: Vec<PathBuf> = if args.laps.is_dir() {
+        pitwall::log::ros2::bag_files(&args.laps)?
+    } else {
+        vec![args.laps.clone()]
+    };
     inputs.extend(args.vehicle.iter().cloned());
     inputs.extend(args.track.iter().cloned());
+    inputs.extend(args.columns.iter().cloned());
     let header = Header::new(diagnose::report::SCHEMA, diagnose::report::VERSION)
         .with_inputs(&inputs)
         .with_config(&config);
@@ -193,11 +235,18 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
                 "segments": loc.segments,
                 "regimes": loc.regimes,
             },
+            "input": match &source {
+                rio::LapsSource::Table => "lap_table",
+                rio::LapsSource::Log { .. } => "log",
+            },
             "laps_train": d.laps_train,
             "laps_holdout": d.laps_holdout,
             "samples_train": d.samples.0,
             "samples_holdout": d.samples.1,
-            "warnings": d.warnings,
+            "warnings": match &source {
+                rio::LapsSource::Log { warnings } => warnings.iter().chain(&d.warnings).collect::<Vec<_>>(),
+                rio::LapsSource::Table => d.warnings.iter().collect(),
+            },
             "vehicle": vpath.display().to_string(),
             "report": written.markdown.display().to_string(),
         }))?;

@@ -26,6 +26,10 @@ use super::table::kv_metadata;
 /// truncated file loses little, while chunks stay large enough for zstd and fast reading.
 const CHUNK_BYTES: u64 = 512 * 1024;
 
+/// Schema of the header of logs pitwall writes (the simulator's); a Parquet file with this
+/// header is a log, not a lap table.
+pub const LOG_SCHEMA: &str = "pitwall.log";
+
 /// JSON Schema of `/vehicle/state` messages.
 pub const STATE_SCHEMA: &str = r#"{"type":"object","title":"pitwall.vehicle.state","properties":{"t":{"type":"number","description":"time (s)"},"x":{"type":"number","description":"CoG x (m)"},"y":{"type":"number","description":"CoG y (m)"},"psi":{"type":"number","description":"heading (rad)"},"vx":{"type":"number","description":"longitudinal body velocity (m/s)"},"vy":{"type":"number","description":"lateral body velocity (m/s)"},"yaw_rate":{"type":"number","description":"yaw rate (rad/s)"},"ax":{"type":"number","description":"measured longitudinal acceleration (m/s^2)"},"ay":{"type":"number","description":"measured lateral acceleration (m/s^2)"}},"required":["t","x","y","psi","vx","vy","yaw_rate"]}"#;
 

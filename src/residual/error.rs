@@ -57,6 +57,10 @@ pub enum ResidualError {
     /// The residual table is not one pitwall wrote (wrong or newer schema).
     #[error(transparent)]
     Artefact(#[from] crate::artefact::ArtefactError),
+    /// A log given where a lap table was expected could not be ingested (boxed: the log
+    /// error is large and this one is returned everywhere).
+    #[error(transparent)]
+    Log(Box<crate::log::LogError>),
     /// Polars failed to read, query or write a table.
     #[error("{path}: {message}")]
     Table {
@@ -65,6 +69,12 @@ pub enum ResidualError {
         /// What polars said.
         message: String,
     },
+}
+
+impl From<crate::log::LogError> for ResidualError {
+    fn from(e: crate::log::LogError) -> Self {
+        Self::Log(Box::new(e))
+    }
 }
 
 impl ResidualError {

@@ -56,6 +56,64 @@ pub fn read_lap_table(path: &Path) -> Result<LapData, ResidualError> {
     LapData::from_dataframe(&df, path)
 }
 
+/// What a `LAPS` argument turned out to be.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LapsSource {
+    /// A lap table (from `pitwall ingest` or another tool with its columns).
+    Table,
+    /// A log, ingested on the fly; the ingest warnings are kept.
+    Log {
+        /// What ingest warned about.
+        warnings: Vec<String>,
+    },
+}
+
+/// Reads `path` as a lap table when it is one, and otherwise ingests it as a log (MCAP,
+/// rosbag2 directory, CSV or Parquet log) against `track`, as `pitwall ingest` would, without
+/// writing anything: commands that take laps accept either.
+///
+/// A Parquet file is a lap table when its `pitwall` header says so, or, without a header, when
+/// it has the lap-table columns; a `pitwall.log` header (the simulator's Parquet logs) or a
+/// headerless file without them is a log.
+pub fn read_laps_or_log<T: crate::log::TrackGeometry + ?Sized>(
+    path: &Path,
+    track: &T,
+    read: &crate::log::ReadOptions,
+    config: &crate::log::ProcessConfig,
+) -> Result<(LapData, LapsSource), ResidualError> {
+    let ext = path
+        .extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    if path.is_file() && matches!(ext.as_str(), "parquet" | "pq") {
+        let (df, header) = read_parquet(path)?;
+        match header {
+            Some(h) if h.schema == crate::log::write::LOG_SCHEMA => {}
+            Some(h) => {
+                h.check(path, LAPS_SCHEMA, LAPS_VERSION)?;
+                return Ok((LapData::from_dataframe(&df, path)?, LapsSource::Table));
+            }
+            None => match LapData::from_dataframe(&df, path) {
+                Ok(d) => return Ok((d, LapsSource::Table)),
+                Err(ResidualError::MissingColumn { .. }) => {}
+                Err(e) => return Err(e),
+            },
+        }
+    }
+    let ingested = crate::log::ingest(&[path.to_path_buf()], track, read, config)?;
+    let df = ingested
+        .table
+        .to_dataframe()
+        .map_err(|e| ResidualError::table(path, e))?;
+    let data = LapData::from_dataframe(&df, path)?;
+    Ok((
+        data,
+        LapsSource::Log {
+            warnings: ingested.warnings,
+        },
+    ))
+}
+
 /// Reads a residual table as a `DataFrame`, checking its header.
 pub fn read_residual_table(path: &Path) -> Result<(DataFrame, Header), ResidualError> {
     let (df, header) = read_parquet(path)?;
@@ -127,5 +185,87 @@ mod tests {
         // A residual table is not a lap table.
         let e = read_lap_table(&p).unwrap_err();
         assert!(e.to_string().contains("pitwall.laps"), "{e}");
+    }
+
+    /// A log (MCAP and the simulator's Parquet) reads as the same rows as the lap table
+    /// `pitwall ingest` makes of it; a lap table reads as a table; other pitwall artefacts and
+    /// unknown files are refused with the file named.
+    #[test]
+    fn a_log_reads_as_the_lap_table_ingest_makes_of_it() {
+        use crate::log::{self, ProcessConfig, ReadOptions, table};
+        use crate::sim::{BaselineConfig, EffectsConfig, io as sio, run_baseline};
+        let track = crate::track::Track::builtin_default();
+        let v = crate::vehicle::VehicleParams::builtin_default();
+        let mut cfg = BaselineConfig::default();
+        cfg.run.max_time_s = Some(20.0);
+        let run = run_baseline(&track, &v, &EffectsConfig::off(), &cfg, &mut |_, _| {}).unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let h = Header::new(sio::LOG_SCHEMA, sio::LOG_VERSION);
+        let (mcap, pq) = (dir.path().join("run.mcap"), dir.path().join("run.parquet"));
+        sio::write_recording(&mcap, &run.recording, &h).unwrap();
+        sio::write_recording(&pq, &run.recording, &h).unwrap();
+        let read = ReadOptions::default();
+        // 20 s is not a lap: partial laps are kept, as `--allow-partial` does.
+        let process = ProcessConfig {
+            allow_partial: true,
+            ..Default::default()
+        };
+        // The lap table `pitwall ingest` writes of the MCAP.
+        let ing = log::ingest(std::slice::from_ref(&mcap), &track, &read, &process).unwrap();
+        let laps = dir.path().join("laps.parquet");
+        ing.table
+            .write_parquet(
+                &laps,
+                &Header::new(table::LAPS_SCHEMA, table::TABLE_VERSION),
+            )
+            .unwrap();
+        let (want, src) = read_laps_or_log(&laps, &track, &read, &process).unwrap();
+        assert_eq!(src, LapsSource::Table);
+        assert!(want.t_s.len() > 300, "{} rows", want.t_s.len());
+        // Another tool's lap table (the columns, no header) is a table too.
+        let bare = dir.path().join("bare.parquet");
+        let mut df = ing.table.to_dataframe().unwrap();
+        ParquetWriter::new(std::fs::File::create(&bare).unwrap())
+            .finish(&mut df)
+            .unwrap();
+        let (got, src) = read_laps_or_log(&bare, &track, &read, &process).unwrap();
+        assert_eq!((src, &got.x), (LapsSource::Table, &want.x));
+        for p in [&mcap, &pq] {
+            let (got, src) = read_laps_or_log(p, &track, &read, &process).unwrap();
+            assert!(matches!(src, LapsSource::Log { .. }), "{}", p.display());
+            assert_eq!(got.t_s, want.t_s, "{}", p.display());
+            assert_eq!(got.x, want.x, "{}", p.display());
+            assert_eq!(got.xdot, want.xdot, "{}", p.display());
+            assert_eq!(got.steer_rad, want.steer_rad, "{}", p.display());
+            assert_eq!(got.kappa_1_m, want.kappa_1_m, "{}", p.display());
+        }
+        // Without `allow_partial` the ingest error comes through, naming the log.
+        let e = read_laps_or_log(&mcap, &track, &read, &ProcessConfig::default()).unwrap_err();
+        assert!(e.to_string().contains("run.mcap"), "{e}");
+        // A residual table is neither: its schema is named.
+        let mut set = ResidualSet {
+            t_s: vec![0.0],
+            lap: vec![1],
+            lap_complete: vec![true],
+            s_m: vec![1.0],
+            s_total_m: vec![1.0],
+            source_file: vec!["a".into()],
+            ..Default::default()
+        };
+        for j in 0..6 {
+            set.plan[j] = vec![0.0];
+            set.mpc[j] = vec![0.0];
+        }
+        let r = dir.path().join("r.parquet");
+        write_residual_table(&r, &set, &Header::new(RESIDUAL_SCHEMA, RESIDUAL_VERSION)).unwrap();
+        let e = read_laps_or_log(&r, &track, &read, &process).unwrap_err();
+        assert!(
+            e.to_string().contains("pitwall.residuals") && e.to_string().contains("r.parquet"),
+            "{e}"
+        );
+        let txt = dir.path().join("notes.txt");
+        std::fs::write(&txt, "hello").unwrap();
+        let e = read_laps_or_log(&txt, &track, &read, &process).unwrap_err();
+        assert!(e.to_string().contains("notes.txt"), "{e}");
     }
 }

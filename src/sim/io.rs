@@ -14,7 +14,7 @@ use crate::artefact::Header;
 use crate::log::{ControlSample, ExtraChannel, ExtraMessage, RawLog, StateSample};
 
 /// Schema of logs the simulator writes (the header's `schema`).
-pub const LOG_SCHEMA: &str = "pitwall.log";
+pub const LOG_SCHEMA: &str = crate::log::write::LOG_SCHEMA;
 /// Its version.
 pub const LOG_VERSION: u32 = 1;
 /// Topic of the true plant state.

@@ -331,10 +331,21 @@ fn null_laps() -> &'static PathBuf {
     L.get_or_init(|| laps("null", "", 0))
 }
 
+/// Also the "LAPS: a lap table or any log ingest reads": this diagnosis is given the
+/// simulator's MCAP itself, which it ingests on the fly (the other tests give lap tables).
 #[test]
 fn null_laps_give_none_and_a_report_with_its_figures() {
     let f = fixture();
-    let j = diagnose(null_laps(), &f.vehicle, "null");
+    null_laps();
+    let j = diagnose(&f.dir.join("null.mcap"), &f.vehicle, "null");
+    assert_eq!(j["input"], "log");
+    assert!(
+        j["laps_train"].as_array().unwrap().len() + j["laps_holdout"].as_array().unwrap().len()
+            >= 2,
+        "{} {}",
+        j["laps_train"],
+        j["laps_holdout"]
+    );
     assert_eq!(
         j["effects"].as_array().unwrap().len(),
         0,
@@ -417,26 +428,14 @@ fn null_gives_none_on_19_of_20_seeds() {
     assert!(found.len() <= 1, "{found:?}");
 }
 
-/// The real IAC AV-21 log: runs and writes a report; what it finds is printed, not asserted.
+/// The real IAC AV-21 log, given as the CSV log with its column map: runs and writes a
+/// report; what it finds is printed, not asserted.
 #[test]
 fn iac_log_runs_and_writes_a_report() {
     let f = fixture();
     let root = Path::new(env!("CARGO_MANIFEST_DIR"));
     let csv = shared().join("realdata/Putnam_park2023_run4_2.csv");
     let track = root.join("tests/data/putnam_park.csv");
-    let laps = f.dir.join("iac.parquet");
-    json_of(&run(&[
-        "ingest",
-        s(&csv),
-        "--columns",
-        s(&root.join("data/columns/iac_putnam.toml")),
-        "--track",
-        s(&track),
-        "--out",
-        s(&laps),
-        "--allow-partial",
-        "--json",
-    ]));
     // Mass and geometry from ../shared/realdata/README.md (as in tests/cli/resid.rs).
     let mut v = nominal();
     v.name = "Dallara AV-21 (IAC)".into();
@@ -447,9 +446,13 @@ fn iac_log_runs_and_writes_a_report() {
     let veh = f.dir.join("iac.toml");
     v.save(&veh).unwrap();
     let out = f.dir.join("out_iac");
+    // The CSV log itself, with its column map: diagnose ingests it.
     let r = run(&[
         "diagnose",
-        s(&laps),
+        s(&csv),
+        "--columns",
+        s(&root.join("data/columns/iac_putnam.toml")),
+        "--allow-partial",
         "--track",
         s(&track),
         "--vehicle",
@@ -460,6 +463,7 @@ fn iac_log_runs_and_writes_a_report() {
     ]);
     let j = json_of(&r);
     eprintln!("IAC: {}\nIAC effects: {}", j["verdict"], j["effects"]);
+    assert_eq!(j["input"], "log");
     assert!(out.join("diagnose.md").exists());
     assert!(VehicleParams::load(&out.join("vehicle.toml")).is_ok());
 }
