@@ -34,10 +34,28 @@ pub fn finish(result: anyhow::Result<Outcome>) -> ExitCode {
             if is_broken_pipe(&e) {
                 return ExitCode::SUCCESS;
             }
-            eprintln!("error: {e:#}");
+            eprintln!("error: {}", chain_message(&e));
             ExitCode::from(2)
         }
     }
+}
+
+/// The error and its causes joined by ": ", leaving out a cause whose text the message so far
+/// already shows (the file errors print `path: source` and also return `source` as their
+/// cause, which `{:#}` would print twice).
+fn chain_message(e: &anyhow::Error) -> String {
+    let mut out = String::new();
+    for cause in e.chain() {
+        let m = cause.to_string();
+        if out.contains(&m) {
+            continue;
+        }
+        if !out.is_empty() {
+            out.push_str(": ");
+        }
+        out.push_str(&m);
+    }
+    out
 }
 
 fn is_broken_pipe(e: &anyhow::Error) -> bool {
@@ -91,4 +109,20 @@ pub fn load_plant_setup(
         .context("reading --effects")?
         .resolved(&vehicle);
     Ok((track, vehicle, effects))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_error_chain_names_each_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let e = anyhow::Error::new(pitwall::log::LogError::io(
+            std::path::Path::new("a.mcap"),
+            io,
+        ))
+        .context("reading a.mcap");
+        assert_eq!(chain_message(&e), "reading a.mcap: a.mcap: no such file");
+    }
 }
