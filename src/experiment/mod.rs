@@ -22,7 +22,9 @@
 //!    (eq. 16): laps of iteration 0 and of its own iterations `1..i-1`, nothing of another
 //!    method. Hyperparameters by marginal likelihood on a seeded random subset of at most
 //!    `gp.max_hyper` (4000) points, warm-started from the previous iteration's (the first fit
-//!    searches from the default and random starts); the posterior on all points. The
+//!    searches from the default and random starts); the seed is the same for every iteration
+//!    of a trial and GP kind, so each refit's subset keeps most of the previous one's points
+//!    and only the new lap's share is new. The posterior on all points. The
 //!    planning GP (outputs `plan_dvy`, `plan_dyaw_rate`) for GPR-Plan and Double-GPR, the MPC
 //!    GP (`mpc_dvy`, `mpc_dyaw_rate`) for GPR-MPC and Double-GPR; Non-GPR fits none. The
 //!    iteration-1 fits see only iteration 0, so they are fitted once per trial and shared;

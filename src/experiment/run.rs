@@ -588,12 +588,13 @@ impl Experiment<'_> {
         Ok(d)
     }
 
-    fn gp_config(&self, trial: usize, iteration: usize, kind: GpKind) -> crate::gp::GpConfig {
+    /// The GP settings of a fit. The seed depends on the trial and the GP kind, not on the
+    /// iteration: a method's data set only grows by appended laps, so with the same seed each
+    /// refit's hyperparameter subset keeps most of the previous one's points (see the GP's
+    /// seeded order) and the warm start is close to the new optimum.
+    fn gp_config(&self, trial: usize, kind: GpKind) -> crate::gp::GpConfig {
         let mut g = self.config.gp.clone();
-        g.seed = derive_seed(
-            self.config.seed,
-            &[2, trial as u64, iteration as u64, kind as u64],
-        );
+        g.seed = derive_seed(self.config.seed, &[2, trial as u64, kind as u64]);
         g
     }
 
@@ -607,7 +608,7 @@ impl Experiment<'_> {
         data: &Dataset,
     ) -> Result<(GpModel, GpFitInfo), ExperimentError> {
         let t0 = Instant::now();
-        let cfg = self.gp_config(trial, iteration, kind);
+        let cfg = self.gp_config(trial, kind);
         let y = data.rows.targets(kind).to_vec();
         let x = &data.rows.features;
         let err =
@@ -665,6 +666,12 @@ impl Experiment<'_> {
                     .filter_map(|o| o.hyper.as_ref())
                     .map(|h| h.evaluations)
                     .sum()
+            }),
+            searches: rep.as_ref().map_or(Vec::new(), |r| {
+                r.outputs.iter().filter_map(|o| o.hyper.clone()).collect()
+            }),
+            posteriors: rep.as_ref().map_or(Vec::new(), |r| {
+                r.outputs.iter().map(|o| o.posterior.clone()).collect()
             }),
         };
         Ok((model, info))

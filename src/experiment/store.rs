@@ -167,6 +167,14 @@ pub struct GpFitInfo {
     /// Log-likelihood evaluations of the hyperparameter searches, all outputs.
     #[serde(default)]
     pub hyper_evaluations: usize,
+    /// The hyperparameter search of each output (stages, runs, evaluations and how each
+    /// ended); empty when the shared fit was reused.
+    #[serde(default)]
+    pub searches: Vec<crate::gp::HyperReport>,
+    /// The posterior build of each output (solver, CG iterations, seconds); empty when the
+    /// shared fit was reused.
+    #[serde(default)]
+    pub posteriors: Vec<crate::gp::PosteriorReport>,
 }
 
 /// Mean absolute model error of one output on an iteration's lap.

@@ -247,18 +247,27 @@ fn gps_are_refitted_every_iteration_and_warm_started_after_the_first() {
     assert_ne!(n1.planned_lap_time_s, p1.planned_lap_time_s);
 }
 
-/// Drops what legitimately differs between two runs: wall times.
+/// Drops what legitimately differs between two runs: wall times (every `seconds` or
+/// `*_seconds` key, down to the GP searches' stages) and the MPC's timings.
 fn comparable(m: &IterationMetrics) -> serde_json::Value {
-    let mut v = serde_json::to_value(m).unwrap();
-    v["seconds"] = serde_json::Value::Null;
-    v["mpc"] = serde_json::Value::Null;
-    for k in ["gp_plan", "gp_mpc"] {
-        if v[k].is_object() {
-            for t in ["fit_seconds", "hyper_seconds", "posterior_seconds"] {
-                v[k][t] = serde_json::Value::Null;
+    fn drop_times(v: &mut serde_json::Value) {
+        match v {
+            serde_json::Value::Object(map) => {
+                for (k, x) in map.iter_mut() {
+                    if k == "seconds" || k.ends_with("_seconds") {
+                        *x = serde_json::Value::Null;
+                    } else {
+                        drop_times(x);
+                    }
+                }
             }
+            serde_json::Value::Array(a) => a.iter_mut().for_each(drop_times),
+            _ => {}
         }
     }
+    let mut v = serde_json::to_value(m).unwrap();
+    v["mpc"] = serde_json::Value::Null;
+    drop_times(&mut v);
     v
 }
 

@@ -35,8 +35,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 
-use rand::SeedableRng;
-use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
 
 pub use error::GpError;
@@ -488,10 +487,19 @@ fn prepare(
 
 /// The seeded order of the training points: its prefixes are the hyperparameter subsets and
 /// the pivot pool.
-fn seeded_order(n: usize, seed: u64) -> Vec<usize> {
-    let mut order: Vec<usize> = (0..n).collect();
-    order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
-    order
+///
+/// Point `i` is placed by the `i`-th draw of the seeded generator (ties by index), not by a
+/// shuffle of all `n` points, so the order is a uniformly random permutation whose
+/// restriction to the first `m` points is the order for `m` points. When laps are appended
+/// to the data (the experiment's growing set, with the same seed), a prefix of the new order
+/// is the old prefix with some of its points displaced by new ones: each refit's subset is
+/// still a uniform random subset of all points, but mostly the previous fit's, so a warm
+/// hyperparameter refit starts near its optimum.
+pub(crate) fn seeded_order(n: usize, seed: u64) -> Vec<usize> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut keyed: Vec<(u64, usize)> = (0..n).map(|i| (rng.random::<u64>(), i)).collect();
+    keyed.sort_unstable();
+    keyed.into_iter().map(|(_, i)| i).collect()
 }
 
 /// How each output's hyperparameters are obtained.
@@ -861,8 +869,33 @@ impl GpModel {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::Rng;
     use rand_distr::{Distribution, StandardNormal};
+
+    /// The seeded order is a permutation, and appending points keeps the old points' relative
+    /// order: the 4000-point subset of the grown set is the old subset less the points new
+    /// ones displaced (the experiment's refits rely on it).
+    #[test]
+    fn seeded_order_is_a_permutation_stable_under_appended_points() {
+        let (m, n) = (6000, 9000);
+        let small = seeded_order(m, 11);
+        let big = seeded_order(n, 11);
+        let mut sorted = big.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+        let restricted: Vec<usize> = big.iter().copied().filter(|&i| i < m).collect();
+        assert_eq!(restricted, small);
+        let old: std::collections::HashSet<usize> = small[..4000].iter().copied().collect();
+        let kept = big[..4000].iter().filter(|i| old.contains(i)).count();
+        let new = big[..4000].iter().filter(|&&i| i >= m).count();
+        // Every old point of the new subset was in the old subset; about n - m of n are new.
+        assert_eq!(kept + new, 4000);
+        assert!(
+            (new as f64 - 4000.0 * 3000.0 / 9000.0).abs() < 150.0,
+            "{new} new"
+        );
+        // Another seed, another order.
+        assert_ne!(seeded_order(m, 12), small);
+    }
 
     fn randn(rng: &mut rand_chacha::ChaCha8Rng) -> f64 {
         Distribution::<f64>::sample(&StandardNormal, rng)
