@@ -110,19 +110,3 @@ pub fn load_plant_setup(
         .resolved(&vehicle);
     Ok((track, vehicle, effects))
 }
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_error_chain_names_each_cause_once() {
-        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
-        let e = anyhow::Error::new(pitwall::log::LogError::io(
-            std::path::Path::new("a.mcap"),
-            io,
-        ))
-        .context("reading a.mcap");
-        assert_eq!(chain_message(&e), "reading a.mcap: a.mcap: no such file");
-    }
-}

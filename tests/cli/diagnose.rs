@@ -480,6 +480,8 @@ fn bad_inputs_name_the_problem_and_write_nothing() {
     ]);
     assert_eq!(r.code, 2, "{}", r.stderr);
     assert!(r.stderr.contains("missing.parquet"), "{}", r.stderr);
+    // The cause is named once (the file error shows it and also returns it as its source).
+    assert_eq!(r.stderr.matches("No such file").count(), 1, "{}", r.stderr);
     assert!(!out.exists());
     let r = run(&[
         "diagnose",
