@@ -85,10 +85,18 @@ pub fn read_laps_or_log<T: crate::log::TrackGeometry + ?Sized>(
         .extension()
         .map(|e| e.to_string_lossy().to_ascii_lowercase())
         .unwrap_or_default();
-    if path.is_file() && matches!(ext.as_str(), "parquet" | "pq") {
+    // A `pitwall.log` header is known from the metadata alone: such a file is read once, by
+    // ingest, not loaded here first.
+    let is_pitwall_log = || {
+        crate::log::table::read_kv_header(path)
+            .ok()
+            .flatten()
+            .and_then(|h| serde_json::from_str::<Header>(&h).ok())
+            .is_some_and(|h| h.schema == crate::log::write::LOG_SCHEMA)
+    };
+    if path.is_file() && matches!(ext.as_str(), "parquet" | "pq") && !is_pitwall_log() {
         let (df, header) = read_parquet(path)?;
         match header {
-            Some(h) if h.schema == crate::log::write::LOG_SCHEMA => {}
             Some(h) => {
                 h.check(path, LAPS_SCHEMA, LAPS_VERSION)?;
                 return Ok((LapData::from_dataframe(&df, path)?, LapsSource::Table));
