@@ -19,12 +19,23 @@
 //! kernel values evaluated once and used for both $(I, J)$ and $(J, I)$ (half the `exp`s),
 //! with rayon over row blocks and one accumulator vector per worker: $n^2/2$ kernel values
 //! and $O(n)$ memory per product (100 000 points: 5e9 values, 0.8 MB per worker).
+//!
+//! **Stored Gram.** When the $n \times n$ buffer fits in `max_dense_gib`, the CG iterations
+//! multiply by the lower triangle of $\hat K$ built once ([`super::posterior::gram_lower`])
+//! instead: a product then reads $8 n^2/2$ bytes rather than evaluating $n^2/2$ kernel values.
+//! On the experiment's 21 654-point fit (2 vCPU AMD EPYC, AVX2) one kernel product took
+//! 0.58 s and building the triangle 2.1 s, while a product from memory is bound by the
+//! memory bandwidth (faer's dense product of the full matrix: 0.15 s). The final true residual
+//! and the refinement's compensated residuals still use kernel products, so the residual
+//! reported is the kernel's own.
 
 use faer::{Accum, MatMut, MatRef, Par};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::kernel::{MAX_DIM, Points, dot, kernel_dot_axpy, kernel_dot_comp, kernel_row, two_sum};
+use super::kernel::{
+    MAX_DIM, Points, dot, dot_axpy, kernel_dot_axpy, kernel_dot_comp, kernel_row, two_sum,
+};
 
 /// Rows per tile of the symmetric product.
 const ROW_BLOCK: usize = 64;
@@ -281,6 +292,66 @@ pub(crate) fn symmetric_matvec(xs: &Points, sf2: f64, diag_total: f64, v: &[f64]
     }
 }
 
+/// Column blocks per task of [`stored_matvec`].
+const COL_BLOCK: usize = 32;
+
+/// `out = A v` for the symmetric `A` whose lower triangle (diagonal included) is stored in the
+/// column-major `n x n` buffer `lower` (the upper triangle is not read). Each stored entry
+/// is read once and used for both $(i, j)$ and $(j, i)$.
+pub(crate) fn stored_matvec(lower: &[f64], v: &[f64], out: &mut [f64]) {
+    let n = v.len();
+    assert!(lower.len() == n * n && out.len() == n);
+    let blocks = n.div_ceil(COL_BLOCK);
+    let acc = (0..blocks)
+        .into_par_iter()
+        .fold(
+            || vec![0.0; n],
+            |mut y, b| {
+                for j in b * COL_BLOCK..((b + 1) * COL_BLOCK).min(n) {
+                    let col = &lower[j * n..(j + 1) * n];
+                    let (lo, hi) = y.split_at_mut(j + 1);
+                    let below = dot_axpy(&col[j + 1..], &v[j + 1..], v[j], hi);
+                    lo[j] += below + col[j] * v[j];
+                }
+                y
+            },
+        )
+        .reduce(
+            || vec![0.0; n],
+            |mut a, b| {
+                for (x, y) in a.iter_mut().zip(&b) {
+                    *x += y;
+                }
+                a
+            },
+        );
+    out.copy_from_slice(&acc);
+}
+
+/// The operator CG iterates with: $\hat K$ from kernel values recomputed in every product,
+/// or from its stored lower triangle (see the module notes).
+enum Gram<'a> {
+    Free {
+        xs: &'a Points,
+        sf2: f64,
+        diag_total: f64,
+    },
+    Stored(&'a [f64]),
+}
+
+impl Gram<'_> {
+    fn apply(&self, v: &[f64], out: &mut [f64]) {
+        match self {
+            Gram::Free {
+                xs,
+                sf2,
+                diag_total,
+            } => symmetric_matvec(xs, *sf2, *diag_total, v, out),
+            Gram::Stored(lower) => stored_matvec(lower, v, out),
+        }
+    }
+}
+
 /// `r = b - (K_f + diag_total I) x` by rows with compensated sums ([`kernel_dot_comp`]):
 /// twice the kernel evaluations of [`symmetric_matvec`] (no symmetry), used only when the
 /// plain true residual misses the tolerance.
@@ -327,6 +398,9 @@ pub struct CgReport {
     pub converged: bool,
     /// Whether the iteration started from a previous weight vector.
     pub warm_started: bool,
+    /// Whether the iterations multiplied by a stored Gram triangle (else by kernel products).
+    #[serde(default)]
+    pub stored_gram: bool,
 }
 
 pub(crate) struct CgOutcome {
@@ -346,9 +420,7 @@ struct PlainCg {
 /// `tol_rel` of `|b|` (Saad, *Iterative Methods for Sparse Linear Systems*, alg. 9.1).
 #[allow(clippy::too_many_arguments)]
 fn pcg_plain(
-    xs: &Points,
-    sf2: f64,
-    diag_total: f64,
+    op: &Gram<'_>,
     b: &[f64],
     x0: Option<&[f64]>,
     pre: &Preconditioner<'_>,
@@ -362,7 +434,7 @@ fn pcg_plain(
     let mut ap = vec![0.0; n];
     if let Some(x0) = x0 {
         x.copy_from_slice(x0);
-        symmetric_matvec(xs, sf2, diag_total, &x, &mut ap);
+        op.apply(&x, &mut ap);
         for (ri, a) in r.iter_mut().zip(&ap) {
             *ri -= a;
         }
@@ -374,7 +446,7 @@ fn pcg_plain(
     let mut iterations = 0;
     let mut rel = dot(&r, &r).sqrt() / bnorm;
     while rel > tol_rel && iterations < max_iters {
-        symmetric_matvec(xs, sf2, diag_total, &p, &mut ap);
+        op.apply(&p, &mut ap);
         let pap = dot(&p, &ap);
         if pap <= 0.0 {
             break;
@@ -402,12 +474,15 @@ fn pcg_plain(
 
 /// Preconditioned conjugate gradients for $\hat K x = b$ (Saad, *Iterative Methods for
 /// Sparse Linear Systems*, alg. 9.1), stopped on the recursive residual and checked with one
-/// extra product at the end.
+/// extra product at the end. With `stored` (the lower triangle of $\hat K$, as
+/// [`super::posterior::gram_lower`] fills it) the iterations multiply by it; the final check
+/// and the refinement's residuals use kernel products either way.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn pcg(
     xs: &Points,
     sf2: f64,
     diag_total: f64,
+    stored: Option<&[f64]>,
     b: &[f64],
     x0: Option<&[f64]>,
     pre: &Preconditioner<'_>,
@@ -416,10 +491,18 @@ pub(crate) fn pcg(
 ) -> CgOutcome {
     let n = b.len();
     let bnorm = dot(b, b).sqrt().max(f64::MIN_POSITIVE);
+    let op = match stored {
+        Some(lower) => Gram::Stored(lower),
+        None => Gram::Free {
+            xs,
+            sf2,
+            diag_total,
+        },
+    };
     let PlainCg {
         mut x,
         mut iterations,
-    } = pcg_plain(xs, sf2, diag_total, b, x0, pre, tol_rel, max_iters);
+    } = pcg_plain(&op, b, x0, pre, tol_rel, max_iters);
     let mut r = vec![0.0; n];
     let mut ap = vec![0.0; n];
     // True residual: the recursive one drifts by O(eps * cond) over many iterations.
@@ -447,7 +530,7 @@ pub(crate) fn pcg(
             // The correction needs only the digits the residual misses by.
             let inner_tol = (0.1 * tol_rel / true_rel).clamp(1e-6, 0.5);
             let left = max_iters - iterations;
-            let d = pcg_plain(xs, sf2, diag_total, &r, None, pre, inner_tol, left);
+            let d = pcg_plain(&op, &r, None, pre, inner_tol, left);
             iterations += d.iterations;
             for (xi, di) in x.iter_mut().zip(&d.x) {
                 *xi += di;
@@ -463,6 +546,7 @@ pub(crate) fn pcg(
             relative_residual: true_rel,
             converged: true_rel <= tol_rel,
             warm_started: x0.is_some(),
+            stored_gram: stored.is_some(),
         },
     }
 }
@@ -577,7 +661,7 @@ mod tests {
         let low = LowRank::new(&xs, sf2, &pool, 1e-4, 40);
         let pre = low.preconditioner(sn2);
         let b: Vec<f64> = (0..500).map(|i| (i as f64 * 0.1).sin()).collect();
-        let out = pcg(&xs, sf2, sf2 + sn2, &b, None, &pre, 1e-10, 500);
+        let out = pcg(&xs, sf2, sf2 + sn2, None, &b, None, &pre, 1e-10, 500);
         assert!(out.report.converged, "{:?}", out.report);
         let k = dense(&xs, sf2, sf2 + sn2);
         let r: f64 = (0..500)
@@ -588,10 +672,73 @@ mod tests {
         // The reported residual is the true one, recomputed: it must match the dense check.
         assert!(r / bn <= 1e-10 * 1.01, "{}", r / bn);
         // Warm start from the solution: converges without iterating.
-        let again = pcg(&xs, sf2, sf2 + sn2, &b, Some(&out.x), &pre, 1e-10, 500);
+        let again = pcg(
+            &xs,
+            sf2,
+            sf2 + sn2,
+            None,
+            &b,
+            Some(&out.x),
+            &pre,
+            1e-10,
+            500,
+        );
         assert_eq!(again.report.iterations, 0);
         assert!(again.report.warm_started);
         // The preconditioner must cut iterations well below unpreconditioned CG's.
         assert!(out.report.iterations < 60, "{:?}", out.report);
+        // Iterating with the stored Gram triangle solves the same system: same true residual
+        // bound and, up to the solves' rounding, the same solution.
+        let mut lower = vec![0.0; 500 * 500];
+        super::super::posterior::gram_lower(&xs, sf2, sn2, &mut lower);
+        let st = pcg(
+            &xs,
+            sf2,
+            sf2 + sn2,
+            Some(&lower),
+            &b,
+            None,
+            &pre,
+            1e-10,
+            500,
+        );
+        assert!(
+            st.report.converged && st.report.stored_gram,
+            "{:?}",
+            st.report
+        );
+        assert!(!out.report.stored_gram);
+        let xn = out.x.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let dx = out
+            .x
+            .iter()
+            .zip(&st.x)
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        // Both residuals are below 1e-10 |b|; cond(K) <= 1 + 500 / 0.01 bounds the gap.
+        assert!(dx <= 1e-10 * 5e4 * xn, "{dx} vs |x| {xn}");
+    }
+
+    #[test]
+    fn stored_matvec_matches_kernel_product() {
+        // 333 points: several column blocks and a ragged last one.
+        let xs = points(333, 3, 7);
+        let v: Vec<f64> = (0..333).map(|i| ((i * 7) as f64).cos()).collect();
+        let mut lower = vec![0.0; 333 * 333];
+        super::super::posterior::gram_lower(&xs, 0.8, 0.05, &mut lower);
+        // The upper triangle must not be read.
+        for j in 0..333 {
+            for i in 0..j {
+                lower[i + j * 333] = f64::NAN;
+            }
+        }
+        let (mut a, mut b) = (vec![0.0; 333], vec![0.0; 333]);
+        stored_matvec(&lower, &v, &mut a);
+        symmetric_matvec(&xs, 0.8, 0.85, &v, &mut b);
+        for i in 0..333 {
+            // 333 terms of size <= 0.85 summed in different orders.
+            assert!((a[i] - b[i]).abs() < 1e-12, "{i}: {} vs {}", a[i], b[i]);
+        }
     }
 }

@@ -281,6 +281,32 @@ fn dot_impl<const FMA: bool>(a: &[f64], b: &[f64]) -> f64 {
     s + ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
 }
 
+/// `sum_j c[j] v[j]`, and `y[j] += vi c[j]`: one pass over a stored Gram column serves both
+/// triangles of a symmetric product. Eight lanes, like [`dot_impl`].
+#[inline(always)]
+fn dot_axpy_impl<const FMA: bool>(c: &[f64], v: &[f64], vi: f64, y: &mut [f64]) -> f64 {
+    let n = c.len();
+    assert!(v.len() == n && y.len() == n);
+    let mut acc = [0.0f64; 8];
+    let full = n / 8 * 8;
+    for ((cc, vc), yc) in c[..full]
+        .chunks_exact(8)
+        .zip(v[..full].chunks_exact(8))
+        .zip(y[..full].chunks_exact_mut(8))
+    {
+        for l in 0..8 {
+            acc[l] = ma::<FMA>(cc[l], vc[l], acc[l]);
+            yc[l] = ma::<FMA>(vi, cc[l], yc[l]);
+        }
+    }
+    let mut s = 0.0;
+    for j in full..n {
+        s = ma::<FMA>(c[j], v[j], s);
+        y[j] = ma::<FMA>(vi, c[j], y[j]);
+    }
+    s + ((acc[0] + acc[4]) + (acc[1] + acc[5])) + ((acc[2] + acc[6]) + (acc[3] + acc[7]))
+}
+
 /// `sum_j k(a, x_{start+j}) v[j]`.
 #[inline(always)]
 fn kernel_dot_impl<const FMA: bool>(
@@ -428,6 +454,10 @@ multiversion! {
 multiversion! {
     /// Dot product.
     pub(crate) fn dot(a: &[f64], b: &[f64]) -> f64 = dot_impl
+}
+multiversion! {
+    /// `sum_j c[j] v[j]`, and `y[j] += vi c[j]` (see [`dot_axpy_impl`]).
+    pub(crate) fn dot_axpy(c: &[f64], v: &[f64], vi: f64, y: &mut [f64]) -> f64 = dot_axpy_impl
 }
 
 /// Error-free sum: `a + b = s + e` exactly (Knuth's TwoSum).

@@ -15,7 +15,7 @@
 //! $\operatorname{var} f(z) = k_{zz} - k_{zX}^\top (K + \sigma_n^2 I)^{-1} k_{zX}$.
 //! Hyperparameters maximise the log marginal likelihood on a seeded random subset of at most
 //! `max_hyper` points ([`hyper`]); the posterior conditions on all points, by dense faer
-//! Cholesky ([`posterior`]) or by matrix-free preconditioned CG ([`cg`]) for large $n$;
+//! Cholesky ([`posterior`]) or by preconditioned CG ([`cg`]) for large $n$;
 //! prediction uses cached weights and a low-rank variance factor ([`predict`]).
 //!
 //! **Iterative use.** [`GpModel::refit_posterior`] keeps hyperparameters and standardisation
@@ -55,7 +55,8 @@ pub enum Solver {
     Auto,
     /// Dense faer Cholesky ($8 n^2$ bytes, $n^3/3$ flops).
     Cholesky,
-    /// Matrix-free preconditioned conjugate gradients ($O(n m)$ memory).
+    /// Preconditioned conjugate gradients: on the stored Gram triangle when it fits in
+    /// `max_dense_gib`, else matrix-free ($O(n m)$ memory).
     Cg,
 }
 
@@ -109,7 +110,8 @@ pub struct GpConfig {
     pub solver: Solver,
     /// Largest `n` for which `auto` picks the dense Cholesky (4096).
     pub cholesky_max_n: usize,
-    /// Memory limit of the dense path in GiB (8).
+    /// Memory limit in GiB of one dense $n \times n$ matrix (8): the Cholesky path's factor,
+    /// or the Gram triangle the CG path stores when it fits (else it recomputes kernel values).
     pub max_dense_gib: f64,
     /// CG stops at this relative residual $\|y - \hat K\alpha\|/\|y\|$ (1e-10).
     pub cg_tol_rel: f64,
@@ -495,7 +497,7 @@ fn prepare(
 /// is the old prefix with some of its points displaced by new ones: each refit's subset is
 /// still a uniform random subset of all points, but mostly the previous fit's, so a warm
 /// hyperparameter refit starts near its optimum.
-pub(crate) fn seeded_order(n: usize, seed: u64) -> Vec<usize> {
+fn seeded_order(n: usize, seed: u64) -> Vec<usize> {
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     let mut keyed: Vec<(u64, usize)> = (0..n).map(|i| (rng.random::<u64>(), i)).collect();
     keyed.sort_unstable();
@@ -1089,16 +1091,34 @@ mod tests {
             keep_dense_factor: true,
             ..GpConfig::default()
         };
-        let cg_cfg = GpConfig {
-            solver: Solver::Cg,
-            ..GpConfig::default()
-        };
         let (dense, _) = GpModel::condition(&x, &y, &names, &h, &dense_cfg).unwrap();
-        let (cg, rep) = GpModel::condition(&x, &y, &names, &h, &cg_cfg).unwrap();
+        // CG on the stored Gram triangle (it fits in the default 8 GiB) and matrix-free (a
+        // memory limit below it).
+        for (max_dense_gib, stored) in [(8.0, true), (1e-6, false)] {
+            let cg_cfg = GpConfig {
+                solver: Solver::Cg,
+                max_dense_gib,
+                ..GpConfig::default()
+            };
+            cg_matches_dense(&x, &y, &names, &h, &cg_cfg, stored, &dense);
+        }
+    }
+
+    fn cg_matches_dense(
+        x: &[Vec<f64>],
+        y: &[Vec<f64>],
+        names: &GpNames,
+        h: &[Hyperparameters],
+        cg_cfg: &GpConfig,
+        stored: bool,
+        dense: &GpModel,
+    ) {
+        let (cg, rep) = GpModel::condition(x, y, names, h, cg_cfg).unwrap();
         for o in &rep.outputs {
             eprintln!("{:?}", o.posterior);
             let c = o.posterior.cg.as_ref().unwrap();
             assert!(c.converged && c.relative_residual <= 1e-10, "{c:?}");
+            assert_eq!(c.stored_gram, stored, "{c:?}");
         }
         let (xt, _) = three_d_data(400, 4);
         let rows: Vec<f64> = (0..400)

@@ -9,8 +9,9 @@
 //! ($n^3/3$ flops; 3.9 s at $n = 10\,000$), then two triangular solves. The factor is
 //! dropped unless [`super::GpConfig::keep_dense_factor`] asks for exact variances.
 //!
-//! Matrix-free path ([`super::cg`]): preconditioned conjugate gradients, no $n \times n$
-//! storage. Both paths share the low-rank variance factor of [`super::predict`], built from
+//! CG path ([`super::cg`]): preconditioned conjugate gradients, multiplying by the stored
+//! lower triangle of $\hat K$ when its $8 n^2$ bytes fit in `max_dense_gib`, else
+//! matrix-free (no $n \times n$ storage). Both paths share the low-rank variance factor of [`super::predict`], built from
 //! the pivoted Cholesky of [`super::cg::pivoted_cholesky`].
 //!
 //! Jitter: if the factorisation meets a non-positive pivot, $j$ starts at
@@ -210,10 +211,19 @@ pub(crate) fn condition(
         Solver::Cg => {
             let jitter = 0.0;
             let pre = low.preconditioner(sn2 + jitter);
+            // The Gram triangle is stored when it fits: products from memory are about four
+            // times faster than recomputing the kernel (see `cg`).
+            let stored =
+                (dense_bytes(n) <= config.max_dense_gib * (1u64 << 30) as f64).then(|| {
+                    let mut buf = vec![0.0; n * n];
+                    gram_lower(&xs, sf2, sn2 + jitter, &mut buf);
+                    buf
+                });
             let out = cg::pcg(
                 &xs,
                 sf2,
                 sf2 + sn2 + jitter,
+                stored.as_deref(),
                 y,
                 warm,
                 &pre,
