@@ -187,6 +187,14 @@ impl Header {
     }
 }
 
+/// The file's extension in lower case (`""` without one): what the readers and writers
+/// dispatch on.
+pub fn extension_lower(path: &Path) -> String {
+    path.extension()
+        .map(|e| e.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default()
+}
+
 /// Current UTC time in RFC 3339, or `SOURCE_DATE_EPOCH` when set.
 pub fn now_utc() -> String {
     if let Ok(v) = std::env::var("SOURCE_DATE_EPOCH")

@@ -126,11 +126,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
 
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
-    let mut inputs: Vec<PathBuf> = if args.laps.is_dir() {
-        pitwall::log::ros2::bag_files(&args.laps)?
-    } else {
-        vec![args.laps.clone()]
-    };
+    let mut inputs: Vec<PathBuf> = pitwall::log::input_files(&args.laps)?;
     inputs.extend(args.vehicle.iter().cloned());
     inputs.extend(args.track.iter().cloned());
     inputs.extend(args.columns.iter().cloned());

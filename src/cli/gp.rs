@@ -525,11 +525,7 @@ fn validate(a: ValidateArgs) -> anyhow::Result<Outcome> {
 }
 
 fn write_predictions(path: &Path, header: &Header, table: &Table) -> anyhow::Result<()> {
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
+    let ext = pitwall::artefact::extension_lower(path);
     match ext.as_str() {
         "csv" => table.write_csv(path, header)?,
         "parquet" => {

@@ -92,11 +92,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
 
     let mut inputs: Vec<PathBuf> = Vec::new();
     for p in &args.logs {
-        if p.is_dir() {
-            inputs.extend(log::ros2::bag_files(p)?);
-        } else {
-            inputs.push(p.clone());
-        }
+        inputs.extend(log::input_files(p)?);
     }
     inputs.extend(args.track.iter().cloned());
     inputs.extend(args.columns.iter().cloned());

@@ -79,6 +79,16 @@ pub struct ReadOptions {
     pub columns: Option<ColumnMap>,
 }
 
+/// The files a log path stands for: a rosbag2 directory's `.mcap` files (see
+/// [`ros2::bag_files`]), else the path itself. For recording a run's inputs.
+pub fn input_files(path: &Path) -> Result<Vec<PathBuf>, LogError> {
+    if path.is_dir() {
+        ros2::bag_files(path)
+    } else {
+        Ok(vec![path.to_path_buf()])
+    }
+}
+
 /// Reads one log: `.mcap` (JSON or ROS 2 CDR), `.csv`, `.parquet`, or a rosbag2 directory
 /// (its `.mcap` files in name order, concatenated).
 pub fn read_log(path: &Path, options: &ReadOptions) -> Result<ReadOutcome, LogError> {
@@ -94,10 +104,7 @@ pub fn read_log(path: &Path, options: &ReadOptions) -> Result<ReadOutcome, LogEr
         }
         return Ok(out);
     }
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default();
+    let ext = crate::artefact::extension_lower(path);
     match ext.as_str() {
         "mcap" => mcap_json::read_mcap(path, &options.mcap),
         "csv" | "parquet" | "pq" => tabular::read_tabular(path, options.columns.as_ref()),

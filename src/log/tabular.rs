@@ -205,10 +205,7 @@ fn check_conversion(c: &Conversion, name: &str, top: bool) -> Result<(), String>
 
 /// Reads a CSV or Parquet log (by extension) with an optional column map.
 pub fn read_tabular(path: &Path, map: Option<&ColumnMap>) -> Result<ReadOutcome, LogError> {
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default();
+    let ext = crate::artefact::extension_lower(path);
     let len = std::fs::metadata(path)
         .map_err(|e| LogError::io(path, e))?
         .len();

@@ -41,7 +41,7 @@ pub const CONTROL_SCHEMA: &str = r#"{"type":"object","title":"pitwall.vehicle.co
 /// key-value metadata `pitwall`).
 pub fn write_log(path: &Path, log: &RawLog, header: &Header) -> Result<(), LogError> {
     log.validate(path)?;
-    match extension(path).as_str() {
+    match crate::artefact::extension_lower(path).as_str() {
         "mcap" => write_mcap_json(path, log, header),
         "csv" => write_csv(path, log, header),
         "parquet" | "pq" => write_parquet(path, log, header),
@@ -80,12 +80,6 @@ pub fn write_ros2_mcap(
         }
         Ok(())
     })
-}
-
-fn extension(path: &Path) -> String {
-    path.extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default()
 }
 
 fn io_other(e: impl std::fmt::Display) -> std::io::Error {

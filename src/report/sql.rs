@@ -62,10 +62,7 @@ pub fn read_table(path: &Path) -> Result<DataFrame, SqlError> {
         path: path.to_path_buf(),
         message: e.to_string(),
     };
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default();
+    let ext = crate::artefact::extension_lower(path);
     if ext == "csv" {
         CsvReadOptions::default()
             .with_parse_options(CsvParseOptions::default().with_comment_prefix(Some("#")))
@@ -142,10 +139,7 @@ pub fn to_json_rows(df: &DataFrame) -> Vec<serde_json::Value> {
 /// Writes the result to `path`: CSV with the header's `# key: value` block, or Parquet with
 /// the header in its key-value metadata; atomically.
 pub fn write_result(path: &Path, df: &mut DataFrame, header: &Header) -> Result<(), SqlError> {
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default();
+    let ext = crate::artefact::extension_lower(path);
     let other = |e: PolarsError| std::io::Error::other(e.to_string());
     if ext == "parquet" {
         artefact::write_atomic(path, |f| {

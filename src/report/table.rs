@@ -235,11 +235,7 @@ pub fn read_table(path: &Path) -> Result<DataFrame, ReportError> {
     if !path.exists() {
         return Err(read("no such file".into()));
     }
-    let ext = path
-        .extension()
-        .and_then(|e| e.to_str())
-        .unwrap_or("")
-        .to_ascii_lowercase();
+    let ext = crate::artefact::extension_lower(path);
     match ext.as_str() {
         "csv" | "txt" | "tsv" => {
             let sep = if ext == "tsv" { b'\t' } else { b',' };

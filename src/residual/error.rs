@@ -61,6 +61,19 @@ pub enum ResidualError {
     /// error is large and this one is returned everywhere).
     #[error(transparent)]
     Log(Box<crate::log::LogError>),
+    /// A headerless Parquet file that is neither a lap table nor a log ingest can read.
+    #[error(
+        "{path}: neither a lap table (no column `{column}`) nor a log ingest can read ({log}); \
+         give `pitwall ingest`'s lap table, or a log with the LOG_FORMAT.md columns (or a column map)"
+    )]
+    NotLapsOrLog {
+        /// The file.
+        path: PathBuf,
+        /// The lap-table column it lacks.
+        column: String,
+        /// Why the log reader refused it.
+        log: String,
+    },
     /// Polars failed to read, query or write a table.
     #[error("{path}: {message}")]
     Table {

@@ -81,10 +81,7 @@ pub fn read_laps_or_log<T: crate::log::TrackGeometry + ?Sized>(
     read: &crate::log::ReadOptions,
     config: &crate::log::ProcessConfig,
 ) -> Result<(LapData, LapsSource), ResidualError> {
-    let ext = path
-        .extension()
-        .map(|e| e.to_string_lossy().to_ascii_lowercase())
-        .unwrap_or_default();
+    let ext = crate::artefact::extension_lower(path);
     // A `pitwall.log` header is known from the metadata alone: such a file is read once, by
     // ingest, not loaded here first.
     let is_pitwall_log = || {
@@ -94,6 +91,9 @@ pub fn read_laps_or_log<T: crate::log::TrackGeometry + ?Sized>(
             .and_then(|h| serde_json::from_str::<Header>(&h).ok())
             .is_some_and(|h| h.schema == crate::log::write::LOG_SCHEMA)
     };
+    // The lap-table column a headerless Parquet file lacks, for the error if it is no log
+    // either.
+    let mut not_table = None;
     if path.is_file() && matches!(ext.as_str(), "parquet" | "pq") && !is_pitwall_log() {
         let (df, header) = read_parquet(path)?;
         match header {
@@ -103,12 +103,25 @@ pub fn read_laps_or_log<T: crate::log::TrackGeometry + ?Sized>(
             }
             None => match LapData::from_dataframe(&df, path) {
                 Ok(d) => return Ok((d, LapsSource::Table)),
-                Err(ResidualError::MissingColumn { .. }) => {}
+                Err(ResidualError::MissingColumn { column, .. }) => not_table = Some(column),
                 Err(e) => return Err(e),
             },
         }
     }
-    let ingested = crate::log::ingest(&[path.to_path_buf()], track, read, config)?;
+    let ingested = match (
+        crate::log::ingest(&[path.to_path_buf()], track, read, config),
+        not_table,
+    ) {
+        (Ok(i), _) => i,
+        (Err(e), Some(column)) => {
+            return Err(ResidualError::NotLapsOrLog {
+                path: path.to_path_buf(),
+                column,
+                log: e.to_string(),
+            });
+        }
+        (Err(e), None) => return Err(e.into()),
+    };
     let df = ingested
         .table
         .to_dataframe()
@@ -238,6 +251,21 @@ mod tests {
             .unwrap();
         let (got, src) = read_laps_or_log(&bare, &track, &read, &process).unwrap();
         assert_eq!((src, &got.x), (LapsSource::Table, &want.x));
+        // Without a column both need, it is neither, and the error says so for both readers.
+        let partial = dir.path().join("partial.parquet");
+        let mut df = df.drop("vx").unwrap();
+        ParquetWriter::new(std::fs::File::create(&partial).unwrap())
+            .finish(&mut df)
+            .unwrap();
+        let e = read_laps_or_log(&partial, &track, &read, &process).unwrap_err();
+        let msg = e.to_string();
+        assert!(
+            matches!(&e, ResidualError::NotLapsOrLog { column, .. } if column == "vx")
+                && msg.contains("partial.parquet")
+                && msg.contains("lap table")
+                && msg.contains("vx"),
+            "{msg}"
+        );
         for p in [&mcap, &pq] {
             let (got, src) = read_laps_or_log(p, &track, &read, &process).unwrap();
             assert!(matches!(src, LapsSource::Log { .. }), "{}", p.display());
