@@ -31,6 +31,11 @@ use super::GpModel;
 use super::cg::LowRank;
 use super::kernel::{MAX_DIM, Points, kernel_dot, kernel_row};
 
+/// Kernel values per call from which [`GpModel::predict_mean_into`] splits its points over
+/// threads: about 0.2 ms of work, against rayon's few microseconds per task. (An MPC
+/// horizon of 30 points and 2 outputs on 4 000 training points is 240 000.)
+pub const PARALLEL_MEAN_WORK: usize = 200_000;
+
 /// The low-rank variance cache of one output (standardised units).
 #[derive(Debug, Clone, PartialEq)]
 pub(crate) struct VarianceFactor {
@@ -210,7 +215,10 @@ impl GpModel {
     }
 
     /// Posterior means of `p` points given row-major in `z_rows` (`p * n_features`), written
-    /// row-major into `out` (`p * n_outputs`, `out[i * n_outputs + o]`). Allocates nothing.
+    /// row-major into `out` (`p * n_outputs`, `out[i * n_outputs + o]`). Allocates nothing
+    /// when run on one thread. Above [`PARALLEL_MEAN_WORK`] kernel values the points are
+    /// split over rayon's workers; each mean is computed exactly as on one thread, so the
+    /// numbers do not change.
     #[track_caller]
     pub fn predict_mean_into(&self, z_rows: &[f64], out: &mut [f64]) {
         let d = self.n_features();
@@ -221,10 +229,23 @@ impl GpModel {
             z_rows.len() / d * k,
             "out holds one value per point and output"
         );
-        for (z, o) in z_rows.chunks_exact(d).zip(out.chunks_exact_mut(k)) {
+        let one = |(z, o): (&[f64], &mut [f64])| {
             for (j, v) in o.iter_mut().enumerate() {
                 *v = self.mean_one(j, z);
             }
+        };
+        let p = z_rows.len() / d;
+        if p > 1 && p * k * self.n_train() >= PARALLEL_MEAN_WORK {
+            z_rows
+                .par_chunks_exact(d)
+                .zip(out.par_chunks_exact_mut(k))
+                .with_max_len(p.div_ceil(rayon::current_num_threads()))
+                .for_each(one);
+        } else {
+            z_rows
+                .chunks_exact(d)
+                .zip(out.chunks_exact_mut(k))
+                .for_each(one);
         }
     }
 
