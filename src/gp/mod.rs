@@ -1130,7 +1130,7 @@ mod tests {
         let mut v_cg = vec![0.0; 800];
         dense.predict_mean_into(&rows, &mut m_dense);
         // 400 x 2 x 5000 kernel values: split over threads, and bitwise the one-point means.
-        assert!(400 * 2 * 5000 >= predict::PARALLEL_MEAN_WORK);
+        const { assert!(400 * 2 * 5000 >= predict::PARALLEL_MEAN_WORK) };
         for i in (0..400).step_by(37) {
             assert_eq!(
                 dense.predict_mean(&rows[i * 3..i * 3 + 3])[..],
