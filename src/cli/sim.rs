@@ -54,6 +54,8 @@ pub struct Args {
 
 /// Runs `pitwall sim`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    // Before the run, so that a bad `--out` does not cost a whole run.
+    pitwall::log::write::check_output_format(&args.out)?;
     let (track, vehicle, effects) = super::load_plant_setup(
         args.track.as_deref(),
         args.vehicle.as_deref(),

@@ -36,6 +36,14 @@ pub enum LogError {
         /// Extra explanation (e.g. a sqlite3 bag was found).
         extra: String,
     },
+    /// The output file's extension is not one pitwall writes logs as.
+    #[error("{path}: cannot write a log as `{ext}`: name the output .mcap, .csv or .parquet")]
+    UnknownOutputFormat {
+        /// The file.
+        path: PathBuf,
+        /// The extension found.
+        ext: String,
+    },
     /// The file extension is not one pitwall reads.
     #[error(
         "{path}: unknown log format `{ext}`: pass a .mcap, .csv or .parquet file or a rosbag2 directory"

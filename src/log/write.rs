@@ -40,12 +40,21 @@ pub const CONTROL_SCHEMA: &str = r#"{"type":"object","title":"pitwall.vehicle.co
 /// carrying `header` (MCAP: metadata record `pitwall`; CSV: `# key: value` lines; Parquet:
 /// key-value metadata `pitwall`).
 pub fn write_log(path: &Path, log: &RawLog, header: &Header) -> Result<(), LogError> {
+    check_output_format(path)?;
     log.validate(path)?;
     match crate::artefact::extension_lower(path).as_str() {
         "mcap" => write_mcap_json(path, log, header),
         "csv" => write_csv(path, log, header),
-        "parquet" | "pq" => write_parquet(path, log, header),
-        ext => Err(LogError::UnknownFormat {
+        _ => write_parquet(path, log, header),
+    }
+}
+
+/// Whether [`write_log`] can write to `path` (by its extension): commands that record a run
+/// check it before running, not after.
+pub fn check_output_format(path: &Path) -> Result<(), LogError> {
+    match crate::artefact::extension_lower(path).as_str() {
+        "mcap" | "csv" | "parquet" | "pq" => Ok(()),
+        ext => Err(LogError::UnknownOutputFormat {
             path: path.to_path_buf(),
             ext: ext.to_string(),
         }),
@@ -540,6 +549,10 @@ mod tests {
         ));
         assert!(!p.exists());
         let e = write_log(&dir.path().join("a.txt"), &sample_log(10), &header()).unwrap_err();
-        assert!(matches!(e, LogError::UnknownFormat { .. }), "{e}");
+        assert!(matches!(e, LogError::UnknownOutputFormat { .. }), "{e}");
+        assert!(
+            e.to_string().contains("a.txt") && e.to_string().contains(".mcap"),
+            "{e}"
+        );
     }
 }

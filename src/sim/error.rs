@@ -54,4 +54,7 @@ pub enum SimError {
         /// What failed.
         message: String,
     },
+    /// The log writer failed (its message names the file).
+    #[error(transparent)]
+    Log(Box<crate::log::LogError>),
 }

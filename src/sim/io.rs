@@ -124,8 +124,5 @@ pub fn write_recording(path: &Path, rec: &Recording, header: &Header) -> Result<
             message: "nothing was recorded (the run ended before its first sample)".into(),
         });
     }
-    crate::log::write_log(path, &to_raw_log(rec), header).map_err(|e| SimError::Write {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })
+    crate::log::write_log(path, &to_raw_log(rec), header).map_err(|e| SimError::Log(Box::new(e)))
 }

@@ -12,12 +12,11 @@ use pitwall::vehicle::VehicleParams;
 use crate::common::*;
 
 /// A curvature-optimal plan of the built-in circuit at 60 % of the grip, written with the
-/// library. (Workaround: `pitwall plan --mode curvature` writes `optimality_residual = NaN`,
-/// which the plan reader rejects as `null`; the plan's reader/writer is not this command's.)
+/// library.
 fn write_plan(path: &Path) {
     let track = Track::builtin_default();
     let vehicle = VehicleParams::builtin_default();
-    let mut plan = plan_curvature(
+    let plan = plan_curvature(
         &track,
         &vehicle,
         &PlanConfig {
@@ -26,9 +25,6 @@ fn write_plan(path: &Path) {
         },
     )
     .unwrap();
-    if plan.summary.optimality_residual.is_nan() {
-        plan.summary.optimality_residual = 0.0;
-    }
     plan_io::write(path, &plan, &Header::new("pitwall.plan", 1)).unwrap();
 }
 
@@ -109,4 +105,17 @@ fn a_plan_of_another_track_is_a_clear_error() {
     assert_eq!(r.code, 2, "stderr:\n{}", r.stderr);
     assert!(r.stderr.contains("--track"), "{}", r.stderr);
     assert!(!dir.path().join("lap.mcap").exists(), "no output on error");
+    // An output the log writer cannot write is refused before driving, named once.
+    let r = run_in(
+        dir.path(),
+        &["drive", "--plan", "plan.parquet", "--out", "lap.txt"],
+    );
+    assert_ne!(r.code, 0, "stderr:\n{}", r.stderr);
+    assert_eq!(r.stderr.matches("lap.txt").count(), 1, "{}", r.stderr);
+    assert!(r.stderr.contains(".mcap, .csv or .parquet"), "{}", r.stderr);
+    assert!(
+        !r.stderr.contains("tracking"),
+        "it drove first:\n{}",
+        r.stderr
+    );
 }
