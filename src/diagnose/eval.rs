@@ -6,7 +6,7 @@
 //! rows are evaluated: `r_i = xdot_i - f(x_i, u_i; theta)` for `vx, vy, yaw_rate`.
 
 use crate::residual::{LapData, SampledRoad};
-use crate::sysid::problem::{MAX_RK4_STEP_S, rk4_step, rk4_step_relaxed};
+use crate::sysid::problem::{MAX_RK4_STEP_S, rk4_step, rk4_step_with_slip};
 use crate::vehicle::{Model, signals};
 
 /// The fitted states: `vx, vy, yaw_rate`.
@@ -86,11 +86,12 @@ pub fn one_step_errors(data: &LapData, model: &Model, mask: &[bool]) -> Vec<(usi
             let mut x = data.x[i];
             let mut slip = row.slip_rad;
             for _ in 0..m {
-                (x, slip) = step(
+                (x, slip) = rk4_step_with_slip(
                     model,
+                    &model.params,
                     &sig.road,
                     &x,
-                    slip,
+                    slip.as_ref(),
                     &u,
                     row.ax_load_m_s2,
                     h / m as f64,
@@ -295,7 +296,17 @@ pub fn sim_residuals(
                 let u = sig.sig.input(i - r.start, data.accel_cmd_m_s2[i]);
                 let ax_load = sig.sig.row(i - r.start).ax_load_m_s2;
                 for _ in 0..m {
-                    (x, slip) = step(model, &sig.road, &x, slip, &u, ax_load, h / m as f64);
+                    let (road, hm) = (&sig.road, h / m as f64);
+                    (x, slip) = rk4_step_with_slip(
+                        model,
+                        &model.params,
+                        road,
+                        &x,
+                        slip.as_ref(),
+                        &u,
+                        ax_load,
+                        hm,
+                    );
                 }
                 if !x.iter().all(|v| v.is_finite()) || x[0] < 0.5 {
                     ok = false;
@@ -312,25 +323,4 @@ pub fn sim_residuals(
         })
         .collect();
     runs.concat()
-}
-
-/// One RK4 step of the state and, with `tire_relaxation`, the two slip angles (`ax_load`: the
-/// acceleration a lagged load transfer follows, held over the step).
-fn step(
-    model: &Model,
-    road: &SampledRoad,
-    x: &[f64; 6],
-    slip: Option<[f64; 2]>,
-    u: &[f64; 2],
-    ax_load: Option<f64>,
-    h: f64,
-) -> ([f64; 6], Option<[f64; 2]>) {
-    match (slip, model.relaxation_length_m) {
-        (Some(a), Some(sigma)) => {
-            let (xn, an) =
-                rk4_step_relaxed(model, &model.params, road, x, &a, sigma, u, ax_load, h);
-            (xn, Some(an))
-        }
-        _ => (rk4_step(model, &model.params, road, x, u, ax_load, h), None),
-    }
 }

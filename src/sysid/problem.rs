@@ -283,6 +283,29 @@ pub fn rk4_step<T: DualNum<f64>>(
     )
 }
 
+/// One RK4 step of the state and, when the model has `tire_relaxation` and slip states are
+/// given, of the two slip angles ([`rk4_step_relaxed`]); otherwise [`rk4_step`], and no
+/// slips after it.
+#[allow(clippy::too_many_arguments)]
+pub fn rk4_step_with_slip<T: DualNum<f64>>(
+    model: &Model,
+    p: &ModelParams<T>,
+    road: &SampledRoad,
+    x: &[T; 6],
+    slip: Option<&[T; 2]>,
+    u: &[T; 2],
+    ax_load: Option<f64>,
+    h: f64,
+) -> ([T; 6], Option<[T; 2]>) {
+    match (slip, model.relaxation_length_m) {
+        (Some(a), Some(sigma)) => {
+            let (xn, an) = rk4_step_relaxed(model, p, road, x, a, sigma, u, ax_load, h);
+            (xn, Some(an))
+        }
+        _ => (rk4_step(model, p, road, x, u, ax_load, h), None),
+    }
+}
+
 /// One RK4 step of the state and the two slip angles of `tire_relaxation`,
 /// `d alpha / dt = (vx / sigma) (alpha_ss - alpha)` (`vx` at least 0.5 m/s), the input held.
 #[allow(clippy::too_many_arguments)]
@@ -392,23 +415,9 @@ impl MultipleShooting<'_> {
             // would otherwise bias the fit (by ~0.1 % in the tyre coefficients).
             let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
             for _ in 0..m {
-                match (relax, &slip) {
-                    (Some((sigma, _)), Some(a)) => {
-                        let (xn, an) = rk4_step_relaxed(
-                            self.model,
-                            p,
-                            road,
-                            &x,
-                            a,
-                            sigma,
-                            &u,
-                            ax_load,
-                            h / m as f64,
-                        );
-                        (x, slip) = (xn, Some(an));
-                    }
-                    _ => x = rk4_step(self.model, p, road, &x, &u, ax_load, h / m as f64),
-                }
+                let hm = h / m as f64;
+                (x, slip) =
+                    rk4_step_with_slip(self.model, p, road, &x, slip.as_ref(), &u, ax_load, hm);
             }
             out.push(x.clone());
         }
