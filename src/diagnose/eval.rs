@@ -12,42 +12,36 @@ use crate::vehicle::{Model, signals};
 /// The fitted states: `vx, vy, yaw_rate`.
 pub const FIT_STATES: [&str; 3] = ["dvx", "dvy", "dyaw_rate"];
 
-/// Per-segment road and the model's signals.
-struct SegmentSignals {
-    road: SampledRoad,
-    sig: signals::SegmentSignals,
-}
-
-fn segment_signals(data: &LapData, model: &Model, r: std::ops::Range<usize>) -> SegmentSignals {
-    let (road, sig) = data.segment_signals(model, r);
-    SegmentSignals { road, sig }
-}
-
-/// The contiguous segments with at least one masked row, each with its signals.
+/// The contiguous segments with at least one masked row, each with its road and the model's
+/// signals.
 fn masked_segments<'a>(
     data: &'a LapData,
     model: &'a Model,
     mask: &'a [bool],
-) -> impl Iterator<Item = (std::ops::Range<usize>, SegmentSignals)> + 'a {
+) -> impl Iterator<
+    Item = (
+        std::ops::Range<usize>,
+        (SampledRoad, signals::SegmentSignals),
+    ),
+> + 'a {
     assert_eq!(mask.len(), data.len(), "row mask length");
     data.segment_ranges()
         .into_iter()
         .filter(|r| mask[r.clone()].iter().any(|&m| m))
-        .map(|r| (r.clone(), segment_signals(data, model, r)))
+        .map(|r| (r.clone(), data.segment_signals(model, r)))
 }
 
 /// Model derivatives `f(x_i, u_i)` of `vx, vy, yaw_rate` at the rows where `mask` is true, in
 /// row order.
 pub fn model_derivatives(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f64; 3]> {
     let mut out = Vec::new();
-    for (r, sig) in masked_segments(data, model, mask) {
+    for (r, (road, sig)) in masked_segments(data, model, mask) {
         for (j, i) in r.enumerate() {
             if !mask[i] {
                 continue;
             }
-            let u = sig.sig.input(j, data.accel_cmd_m_s2[i]);
-            let f =
-                model.derivatives_with(&model.params, &sig.road, &data.x[i], &u, sig.sig.row(j));
+            let u = sig.input(j, data.accel_cmd_m_s2[i]);
+            let f = model.derivatives_with(&model.params, &road, &data.x[i], &u, sig.row(j));
             out.push([f[0], f[1], f[2]]);
         }
     }
@@ -74,22 +68,22 @@ pub fn residuals(data: &LapData, model: &Model, mask: &[bool]) -> Vec<[f64; 3]> 
 /// finite where the prediction diverged).
 pub fn one_step_errors(data: &LapData, model: &Model, mask: &[bool]) -> Vec<(usize, [f64; 3])> {
     let mut out = Vec::new();
-    for (r, sig) in masked_segments(data, model, mask) {
+    for (r, (road, sig)) in masked_segments(data, model, mask) {
         for i in r.start..r.end - 1 {
             if !(mask[i] && mask[i + 1]) {
                 continue;
             }
             let h = data.t_s[i + 1] - data.t_s[i];
             let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
-            let u = sig.sig.input(i - r.start, data.accel_cmd_m_s2[i]);
-            let row = sig.sig.row(i - r.start);
+            let u = sig.input(i - r.start, data.accel_cmd_m_s2[i]);
+            let row = sig.row(i - r.start);
             let mut x = data.x[i];
             let mut slip = row.slip_rad;
             for _ in 0..m {
                 (x, slip) = rk4_step_with_slip(
                     model,
                     &model.params,
-                    &sig.road,
+                    &road,
                     &x,
                     slip.as_ref(),
                     &u,
@@ -194,24 +188,16 @@ pub fn replay(data: &LapData, model: &Model, rows: &[usize]) -> Option<ReplayRun
         .segment_ranges()
         .into_iter()
         .find(|r| r.contains(&rows[0]))?;
-    let sig = segment_signals(data, model, seg.clone());
+    let (road, sig) = data.segment_signals(model, seg.clone());
     let mut x = data.x[rows[0]];
     let mut xs = vec![x];
     for w in rows.windows(2) {
         let h = data.t_s[w[1]] - data.t_s[w[0]];
         let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
-        let u = sig.sig.input(w[0] - seg.start, data.accel_cmd_m_s2[w[0]]);
-        let ax_load = sig.sig.row(w[0] - seg.start).ax_load_m_s2;
+        let u = sig.input(w[0] - seg.start, data.accel_cmd_m_s2[w[0]]);
+        let ax_load = sig.row(w[0] - seg.start).ax_load_m_s2;
         for _ in 0..m {
-            x = rk4_step(
-                model,
-                &model.params,
-                &sig.road,
-                &x,
-                &u,
-                ax_load,
-                h / m as f64,
-            );
+            x = rk4_step(model, &model.params, &road, &x, &u, ax_load, h / m as f64);
         }
         if !x.iter().all(|v| v.is_finite()) || x[0] < 1.0 || x[4].abs() > 50.0 {
             break;
@@ -284,19 +270,19 @@ pub fn sim_residuals(
         .par_iter()
         .with_min_len(per_task)
         .map(|&(q, start, end)| {
-            let (r, sig) = &segments[q];
+            let (r, (road, sig)) = &segments[q];
             let mut out = Vec::with_capacity(end - start);
             let mut x = data.x[start];
-            let mut slip = sig.sig.row(start - r.start).slip_rad;
+            let mut slip = sig.row(start - r.start).slip_rad;
             let mut ok = true;
             for i in start..end - 1 {
                 let h = data.t_s[i + 1] - data.t_s[i];
                 let m = (h / MAX_RK4_STEP_S).ceil().max(1.0) as usize;
                 // With a lag, `sig.steer` is already the mean road-wheel angle over the interval.
-                let u = sig.sig.input(i - r.start, data.accel_cmd_m_s2[i]);
-                let ax_load = sig.sig.row(i - r.start).ax_load_m_s2;
+                let u = sig.input(i - r.start, data.accel_cmd_m_s2[i]);
+                let ax_load = sig.row(i - r.start).ax_load_m_s2;
                 for _ in 0..m {
-                    let (road, hm) = (&sig.road, h / m as f64);
+                    let hm = h / m as f64;
                     (x, slip) = rk4_step_with_slip(
                         model,
                         &model.params,
