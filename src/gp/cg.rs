@@ -249,32 +249,43 @@ impl Preconditioner<'_> {
 pub(crate) fn symmetric_matvec(xs: &Points, sf2: f64, diag_total: f64, v: &[f64], out: &mut [f64]) {
     let n = xs.n();
     assert!(v.len() == n && out.len() == n);
-    let blocks = n.div_ceil(ROW_BLOCK);
-    let acc = (0..blocks)
+    let acc = par_accumulate(n, n.div_ceil(ROW_BLOCK), |y, b| {
+        let r0 = b * ROW_BLOCK;
+        let r1 = (r0 + ROW_BLOCK).min(n);
+        let mut a = [0.0; MAX_DIM];
+        // Column chunks from the block's first row on; each row uses j > i only.
+        let mut c0 = r0;
+        while c0 < n {
+            let c1 = (c0 + super::kernel::TILE).min(n);
+            for i in r0..r1 {
+                let s = (i + 1).max(c0);
+                if s >= c1 {
+                    continue;
+                }
+                xs.point(i, &mut a);
+                let vi = v[i];
+                let (lo, hi) = y.split_at_mut(s);
+                let row = kernel_dot_axpy(&a, xs, s, sf2, &v[s..c1], vi, &mut hi[..c1 - s]);
+                lo[i] += row;
+            }
+            c0 = c1;
+        }
+    });
+    for ((o, a), vi) in out.iter_mut().zip(&acc).zip(v) {
+        *o = a + diag_total * vi;
+    }
+}
+
+/// The sum over `tasks` rayon tasks of their length-`n` contributions: `body(y, b)` adds task
+/// `b`'s into `y`, one accumulator per worker split (the symmetric products write both
+/// triangles, so tasks cannot own disjoint output rows).
+fn par_accumulate(n: usize, tasks: usize, body: impl Fn(&mut [f64], usize) + Sync) -> Vec<f64> {
+    (0..tasks)
         .into_par_iter()
         .fold(
             || vec![0.0; n],
             |mut y, b| {
-                let r0 = b * ROW_BLOCK;
-                let r1 = (r0 + ROW_BLOCK).min(n);
-                let mut a = [0.0; MAX_DIM];
-                // Column chunks from the block's first row on; each row uses j > i only.
-                let mut c0 = r0;
-                while c0 < n {
-                    let c1 = (c0 + super::kernel::TILE).min(n);
-                    for i in r0..r1 {
-                        let s = (i + 1).max(c0);
-                        if s >= c1 {
-                            continue;
-                        }
-                        xs.point(i, &mut a);
-                        let vi = v[i];
-                        let (lo, hi) = y.split_at_mut(s);
-                        let row = kernel_dot_axpy(&a, xs, s, sf2, &v[s..c1], vi, &mut hi[..c1 - s]);
-                        lo[i] += row;
-                    }
-                    c0 = c1;
-                }
+                body(&mut y, b);
                 y
             },
         )
@@ -286,10 +297,7 @@ pub(crate) fn symmetric_matvec(xs: &Points, sf2: f64, diag_total: f64, v: &[f64]
                 }
                 a
             },
-        );
-    for ((o, a), vi) in out.iter_mut().zip(&acc).zip(v) {
-        *o = a + diag_total * vi;
-    }
+        )
 }
 
 /// Column blocks per task of [`stored_matvec`].
@@ -301,30 +309,14 @@ const COL_BLOCK: usize = 32;
 pub(crate) fn stored_matvec(lower: &[f64], v: &[f64], out: &mut [f64]) {
     let n = v.len();
     assert!(lower.len() == n * n && out.len() == n);
-    let blocks = n.div_ceil(COL_BLOCK);
-    let acc = (0..blocks)
-        .into_par_iter()
-        .fold(
-            || vec![0.0; n],
-            |mut y, b| {
-                for j in b * COL_BLOCK..((b + 1) * COL_BLOCK).min(n) {
-                    let col = &lower[j * n..(j + 1) * n];
-                    let (lo, hi) = y.split_at_mut(j + 1);
-                    let below = dot_axpy(&col[j + 1..], &v[j + 1..], v[j], hi);
-                    lo[j] += below + col[j] * v[j];
-                }
-                y
-            },
-        )
-        .reduce(
-            || vec![0.0; n],
-            |mut a, b| {
-                for (x, y) in a.iter_mut().zip(&b) {
-                    *x += y;
-                }
-                a
-            },
-        );
+    let acc = par_accumulate(n, n.div_ceil(COL_BLOCK), |y, b| {
+        for j in b * COL_BLOCK..((b + 1) * COL_BLOCK).min(n) {
+            let col = &lower[j * n..(j + 1) * n];
+            let (lo, hi) = y.split_at_mut(j + 1);
+            let below = dot_axpy(&col[j + 1..], &v[j + 1..], v[j], hi);
+            lo[j] += below + col[j] * v[j];
+        }
+    });
     out.copy_from_slice(&acc);
 }
 
