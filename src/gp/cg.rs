@@ -20,12 +20,12 @@
 //! with rayon over row blocks and one accumulator vector per worker: $n^2/2$ kernel values
 //! and $O(n)$ memory per product (100 000 points: 5e9 values, 0.8 MB per worker).
 //!
-//! **Stored Gram.** When the $n \times n$ buffer fits in `max_dense_gib`, the CG iterations
+//! **Stored Gram.** When the $n \times n$ buffer fits in `cg_store_gib`, the CG iterations
 //! multiply by the lower triangle of $\hat K$ built once ([`super::posterior::gram_lower`])
 //! instead: a product then reads $8 n^2/2$ bytes rather than evaluating $n^2/2$ kernel values.
 //! On the experiment's 21 654-point fit (2 vCPU AMD EPYC, AVX2) one kernel product took
-//! 0.58 s and building the triangle 2.1 s, while a product from memory is bound by the
-//! memory bandwidth (faer's dense product of the full matrix: 0.15 s). The final true residual
+//! 0.58 s, building the triangle 1.5-2 s and a product from it 0.10 s (bound by the memory
+//! bandwidth; faer's product with the full matrix took 0.15 s). The final true residual
 //! and the refinement's compensated residuals still use kernel products, so the residual
 //! reported is the kernel's own.
 

@@ -56,7 +56,7 @@ pub enum Solver {
     /// Dense faer Cholesky ($8 n^2$ bytes, $n^3/3$ flops).
     Cholesky,
     /// Preconditioned conjugate gradients: on the stored Gram triangle when it fits in
-    /// `max_dense_gib`, else matrix-free ($O(n m)$ memory).
+    /// `cg_store_gib`, else matrix-free ($O(n m)$ memory).
     Cg,
 }
 
@@ -110,9 +110,12 @@ pub struct GpConfig {
     pub solver: Solver,
     /// Largest `n` for which `auto` picks the dense Cholesky (4096).
     pub cholesky_max_n: usize,
-    /// Memory limit in GiB of one dense $n \times n$ matrix (8): the Cholesky path's factor,
-    /// or the Gram triangle the CG path stores when it fits (else it recomputes kernel values).
+    /// Memory limit of the dense path in GiB (8).
     pub max_dense_gib: f64,
+    /// Largest Gram matrix the CG path stores, in GiB ($8 n^2$ bytes; 4, i.e. up to 23 170
+    /// points): its products then read memory instead of recomputing kernel values, about
+    /// six times faster. Above it, and at 0, CG is matrix-free.
+    pub cg_store_gib: f64,
     /// CG stops at this relative residual $\|y - \hat K\alpha\|/\|y\|$ (1e-10).
     pub cg_tol_rel: f64,
     /// CG iteration limit (500).
@@ -154,6 +157,7 @@ impl Default for GpConfig {
             solver: Solver::Auto,
             cholesky_max_n: 4096,
             max_dense_gib: 8.0,
+            cg_store_gib: 4.0,
             cg_tol_rel: 1e-10,
             cg_max_iters: 500,
             lowrank_tol_rel: 1e-9,
@@ -200,6 +204,12 @@ impl GpConfig {
         }
         if !(self.max_dense_gib > 0.0) {
             return bad("max_dense_gib", "must be positive");
+        }
+        if !(self.cg_store_gib >= 0.0 && self.cg_store_gib.is_finite()) {
+            return bad(
+                "cg_store_gib",
+                "must be 0 (matrix-free CG) or a positive size in GiB",
+            );
         }
         if !(self.cg_tol_rel > 0.0 && self.cg_tol_rel < 1.0) || self.cg_max_iters == 0 {
             return bad("cg_tol_rel", "must be in (0, 1) with cg_max_iters >= 1");
@@ -1092,12 +1102,11 @@ mod tests {
             ..GpConfig::default()
         };
         let (dense, _) = GpModel::condition(&x, &y, &names, &h, &dense_cfg).unwrap();
-        // CG on the stored Gram triangle (it fits in the default 8 GiB) and matrix-free (a
-        // memory limit below it).
-        for (max_dense_gib, stored) in [(8.0, true), (1e-6, false)] {
+        // CG on the stored Gram triangle (0.2 GB fits in the default 4 GiB) and matrix-free.
+        for (cg_store_gib, stored) in [(4.0, true), (0.0, false)] {
             let cg_cfg = GpConfig {
                 solver: Solver::Cg,
-                max_dense_gib,
+                cg_store_gib,
                 ..GpConfig::default()
             };
             cg_matches_dense(&x, &y, &names, &h, &cg_cfg, stored, &dense);

@@ -10,9 +10,9 @@
 //! dropped unless [`super::GpConfig::keep_dense_factor`] asks for exact variances.
 //!
 //! CG path ([`super::cg`]): preconditioned conjugate gradients, multiplying by the stored
-//! lower triangle of $\hat K$ when its $8 n^2$ bytes fit in `max_dense_gib`, else
-//! matrix-free (no $n \times n$ storage). Both paths share the low-rank variance factor of [`super::predict`], built from
-//! the pivoted Cholesky of [`super::cg::pivoted_cholesky`].
+//! lower triangle of $\hat K$ when its $8 n^2$ bytes fit in `cg_store_gib`, else
+//! matrix-free (no $n \times n$ storage). Both paths share the low-rank variance factor of
+//! [`super::predict`], built from the pivoted Cholesky of [`super::cg::pivoted_cholesky`].
 //!
 //! Jitter: if the factorisation meets a non-positive pivot, $j$ starts at
 //! `jitter.start_rel` $\cdot \sigma_f^2$ and grows by `jitter.factor` up to
@@ -213,12 +213,11 @@ pub(crate) fn condition(
             let pre = low.preconditioner(sn2 + jitter);
             // The Gram triangle is stored when it fits: products from memory are about four
             // times faster than recomputing the kernel (see `cg`).
-            let stored =
-                (dense_bytes(n) <= config.max_dense_gib * (1u64 << 30) as f64).then(|| {
-                    let mut buf = vec![0.0; n * n];
-                    gram_lower(&xs, sf2, sn2 + jitter, &mut buf);
-                    buf
-                });
+            let stored = (dense_bytes(n) <= config.cg_store_gib * (1u64 << 30) as f64).then(|| {
+                let mut buf = vec![0.0; n * n];
+                gram_lower(&xs, sf2, sn2 + jitter, &mut buf);
+                buf
+            });
             let out = cg::pcg(
                 &xs,
                 sf2,
