@@ -410,7 +410,6 @@ struct PlainCg {
 
 /// Preconditioned CG from `x0` (or zero), stopped when the recursive residual is below
 /// `tol_rel` of `|b|` (Saad, *Iterative Methods for Sparse Linear Systems*, alg. 9.1).
-#[allow(clippy::too_many_arguments)]
 fn pcg_plain(
     op: &Gram<'_>,
     b: &[f64],
