@@ -362,6 +362,22 @@ impl ExperimentConfig {
             "mpc_friction_circle": self.mpc_friction_circle,
         })
     }
+
+    /// A stored fingerprint with the GP settings added since it was written filled in with
+    /// their defaults, so that `--resume` compares like with like. Only `gp` needs it:
+    /// [`GpConfig`] reads with `serde(default)` because it gains solver settings (such as
+    /// `cg_store_gib`, which changes speed, not results beyond the CG tolerance). A `gp`
+    /// that does not read as a [`GpConfig`] is left as it is, so the comparison fails.
+    pub fn fingerprint_with_defaults(stored: &serde_json::Value) -> serde_json::Value {
+        let mut v = stored.clone();
+        if let Some(gp) = v.get_mut("gp")
+            && let Ok(c) = serde_json::from_value::<GpConfig>(gp.clone())
+            && let Ok(filled) = serde_json::to_value(c)
+        {
+            *gp = filled;
+        }
+        v
+    }
 }
 
 /// Mean and population standard deviation of the finite values (NaN when there are none).

@@ -200,7 +200,11 @@ impl Experiment<'_> {
                 ),
                 ("vehicle", have.vehicle.clone(), want.vehicle.clone()),
                 ("effects", have.effects.clone(), want.effects.clone()),
-                ("settings", have.settings.clone(), want.settings.clone()),
+                (
+                    "settings",
+                    ExperimentConfig::fingerprint_with_defaults(&have.settings),
+                    want.settings.clone(),
+                ),
             ] {
                 if a != b {
                     return Err(ExperimentError::OutputFolder {

@@ -373,3 +373,22 @@ fn reports_are_written_from_the_folder_metrics() {
         serde_json::to_value(&sum).unwrap()
     );
 }
+
+#[test]
+fn resume_check_fills_gp_settings_added_since_a_folder_was_written() {
+    let want = ExperimentConfig::default().fingerprint();
+    // A folder written before `cg_store_gib` existed.
+    let mut old = want.clone();
+    let removed = old["gp"].as_object_mut().unwrap().remove("cg_store_gib");
+    assert!(removed.is_some());
+    assert_ne!(old, want);
+    assert_eq!(ExperimentConfig::fingerprint_with_defaults(&old), want);
+    // A setting that differs still differs after the defaults are filled in.
+    let mut other = old.clone();
+    other["gp"]["max_hyper"] = serde_json::json!(2000);
+    assert_ne!(ExperimentConfig::fingerprint_with_defaults(&other), want);
+    // So does a gp section that is not a GpConfig.
+    let mut broken = want.clone();
+    broken["gp"] = serde_json::json!("cholesky");
+    assert_eq!(ExperimentConfig::fingerprint_with_defaults(&broken), broken);
+}
