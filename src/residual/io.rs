@@ -114,10 +114,16 @@ pub fn read_laps_or_log<T: crate::log::TrackGeometry + ?Sized>(
     ) {
         (Ok(i), _) => i,
         (Err(e), Some(column)) => {
+            // The log reader's message starts with the path too; name the file once.
+            let log = e.to_string();
+            let log = match log.strip_prefix(&format!("{}: ", path.display())) {
+                Some(rest) => rest.to_owned(),
+                None => log,
+            };
             return Err(ResidualError::NotLapsOrLog {
                 path: path.to_path_buf(),
                 column,
-                log: e.to_string(),
+                log,
             });
         }
         (Err(e), None) => return Err(e.into()),
@@ -261,7 +267,7 @@ mod tests {
         let msg = e.to_string();
         assert!(
             matches!(&e, ResidualError::NotLapsOrLog { column, .. } if column == "vx")
-                && msg.contains("partial.parquet")
+                && msg.matches("partial.parquet").count() == 1
                 && msg.contains("lap table")
                 && msg.contains("vx"),
             "{msg}"
