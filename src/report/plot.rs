@@ -347,15 +347,29 @@ impl Draw for Lines<'_> {
             .y_label_area_size(font_px(fig, 78.0))
             .build_cartesian_2d(x0..x1, y0..y1)
             .map_err(err)?;
-        chart
-            .configure_mesh()
-            .x_desc(&fig.x_label)
+        // Whole-number x (iterations, counts): label only whole ticks, without decimals, so
+        // that an axis of iterations reads 0, 1, 2 rather than 0.0, 0.5, 1.0.
+        let whole_x = self
+            .series
+            .iter()
+            .all(|s| s.x.iter().all(|x| x.fract() == 0.0));
+        let whole = |x: &f64| {
+            if (x - x.round()).abs() < 1e-9 {
+                format!("{x:.0}")
+            } else {
+                String::new()
+            }
+        };
+        let mut mesh = chart.configure_mesh();
+        mesh.x_desc(&fig.x_label)
             .y_desc(&fig.y_label)
             .label_style((FONT, font_px(fig, 15.0)))
             .axis_desc_style((FONT, font_px(fig, 17.0)))
-            .light_line_style(WHITE.mix(0.0))
-            .draw()
-            .map_err(err)?;
+            .light_line_style(WHITE.mix(0.0));
+        if whole_x {
+            mesh.x_label_formatter(&whole);
+        }
+        mesh.draw().map_err(err)?;
         if self.diagonal {
             let lo = x0.max(y0);
             let hi = x1.min(y1);
@@ -1088,5 +1102,35 @@ mod tests {
         let svg = std::fs::read_to_string(&w.svg).unwrap();
         assert!(svg.contains("TITLE TEXT"));
         assert!(std::fs::metadata(&w.png).unwrap().len() > 1000);
+    }
+
+    #[test]
+    fn whole_number_x_gets_whole_number_labels() {
+        let dir = tempfile::tempdir().unwrap();
+        let h = Header::new("pitwall.report.figure", 1);
+        let fig = Figure::new("t", "iteration", "y").with_size(600, 400);
+        // The SVG's text elements (the y values, 1000-1300, cannot be confused with x's).
+        let labels = |x: Vec<f64>, stem: &str| -> Vec<String> {
+            let y = x.iter().map(|v| 1000.0 + 100.0 * v).collect();
+            let w =
+                line_plot(&dir.path().join(stem), &fig, &[Series::line("a", x, y)], &h).unwrap();
+            let svg = std::fs::read_to_string(&w.svg).unwrap();
+            svg.split("</text>")
+                .filter_map(|p| p.rsplit('>').next())
+                .map(|t| t.trim().to_string())
+                .collect()
+        };
+        let has = |l: &[String], t: &str| l.iter().any(|s| s == t);
+        // Iterations 0..3: plotters would tick every 0.5 and print "1.0"; only whole ticks
+        // are labelled, without decimals.
+        let l = labels(vec![0.0, 1.0, 2.0, 3.0], "whole");
+        assert!(has(&l, "1") && has(&l, "2") && has(&l, "3"), "{l:?}");
+        assert!(
+            !has(&l, "1.0") && !has(&l, "0.5") && !has(&l, "2.5"),
+            "{l:?}"
+        );
+        // Fractional x keeps plotters' own labels.
+        let l = labels(vec![0.0, 0.5, 1.5, 3.0], "frac");
+        assert!(has(&l, "0.5") || has(&l, "1.5"), "{l:?}");
     }
 }
