@@ -1121,8 +1121,8 @@ mod tests {
                 .collect()
         };
         let has = |l: &[String], t: &str| l.iter().any(|s| s == t);
-        // Iterations 0..3: plotters would tick every 0.5 and print "1.0"; only whole ticks
-        // are labelled, without decimals.
+        // Iterations 0..3: only whole ticks are labelled, without decimals (plotters' own
+        // labels read "0.0", "1.0", ...: the Fig. 4 axes before this formatter).
         let l = labels(vec![0.0, 1.0, 2.0, 3.0], "whole");
         assert!(has(&l, "1") && has(&l, "2") && has(&l, "3"), "{l:?}");
         assert!(
