@@ -234,6 +234,20 @@ fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The temporary files outputs are written through (`.pitwall-*<suffix>`, renamed onto the
+/// output): created 0666 less the umask, like any other file, not tempfile's private 0600,
+/// which the rename would have kept on every output.
+pub(crate) fn temp_builder(suffix: &str) -> tempfile::Builder<'static, '_> {
+    let mut b = tempfile::Builder::new();
+    b.prefix(".pitwall-").suffix(suffix);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        b.permissions(std::fs::Permissions::from_mode(0o666));
+    }
+    b
+}
+
 /// Writes a file atomically: `write` fills a temporary file next to `path`, which is then
 /// renamed onto `path`. On error nothing is left behind. Parent directories are created.
 pub fn write_atomic<F>(path: &Path, write: F) -> Result<(), ArtefactError>
@@ -249,11 +263,13 @@ where
         _ => PathBuf::from("."),
     };
     std::fs::create_dir_all(&dir).map_err(io)?;
-    let mut tmp = tempfile::Builder::new()
-        .prefix(".pitwall-")
-        .suffix(".tmp")
-        .tempfile_in(&dir)
-        .map_err(io)?;
+    // The temporary file's own name means nothing to the user: name the folder instead.
+    let mut tmp = temp_builder(".tmp").tempfile_in(&dir).map_err(|e| {
+        io(std::io::Error::new(
+            e.kind(),
+            format!("cannot create a file in {} ({})", dir.display(), e.kind()),
+        ))
+    })?;
     write(tmp.as_file_mut()).map_err(io)?;
     tmp.as_file_mut().flush().map_err(io)?;
     tmp.as_file().sync_all().map_err(io)?;

@@ -60,6 +60,16 @@ fn by_state(v: &[f64; 3]) -> serde_json::Value {
 
 /// Runs `pitwall diagnose`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    {
+        let mut ins = vec![args.laps.as_path()];
+        ins.extend(args.track.as_deref());
+        ins.extend(args.columns.as_deref());
+        ins.extend(args.vehicle.as_deref());
+        let files = ["vehicle.toml", "diagnose.md", "diagnosis.json"].map(|f| args.out.join(f));
+        let mut outs = vec![super::Out::Dir(&args.out)];
+        outs.extend(files.iter().map(|f| super::Out::File(f)));
+        super::check_outputs(&ins, &outs)?;
+    }
     let track = Track::load_or_default(args.track.as_deref()).with_context(|| {
         format!(
             "loading the track {}",
@@ -133,9 +143,6 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     let header = Header::new(diagnose::report::SCHEMA, diagnose::report::VERSION)
         .with_inputs(&inputs)
         .with_config(&config);
-    let loc = diagnose::locate(&data, &d, &config);
-    let written = diagnose::report::write(&args.out, &d, &loc, &data, &track, &header)
-        .context("writing the report")?;
     // The augmented vehicle file (atomic write), validated before it is written.
     let mut out_vehicle = d.vehicle.clone();
     let mut vh = Header::new(
@@ -160,6 +167,10 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     out_vehicle
         .validate(&vpath)
         .context("the augmented parameters do not make a valid vehicle file")?;
+    // The report after the check, so that an invalid result leaves no report behind.
+    let loc = diagnose::locate(&data, &d, &config);
+    let written = diagnose::report::write(&args.out, &d, &loc, &data, &track, &header)
+        .context("writing the report")?;
     out_vehicle
         .save(&vpath)
         .with_context(|| format!("writing {}", vpath.display()))?;

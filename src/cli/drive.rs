@@ -80,6 +80,15 @@ pub struct Args {
 /// Runs `pitwall drive`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     // Before the run, so that a bad `--out` does not cost a whole run.
+    let mut ins: Vec<&std::path::Path> = args
+        .track
+        .iter()
+        .chain(&args.vehicle)
+        .chain(&args.gp)
+        .map(|p| p.as_path())
+        .collect();
+    ins.push(&args.plan);
+    super::check_outputs(&ins, &[super::Out::File(&args.out)])?;
     pitwall::log::write::check_output_format(&args.out)?;
     let (track, vehicle, effects) = super::load_plant_setup(
         args.track.as_deref(),

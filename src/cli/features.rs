@@ -59,6 +59,7 @@ pub struct Args {
 
 /// Runs `pitwall features`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    super::check_outputs(&[&args.residuals], &[super::Out::Dir(&args.out)])?;
     let target = match args.target {
         Target::Plan => "plan",
         Target::Mpc => "mpc",
@@ -86,6 +87,16 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         .candidates
         .clone()
         .unwrap_or_else(|| features::io::default_candidates(&df));
+    if let Some(c) = candidates
+        .iter()
+        .find(|c| c.starts_with("plan_") || c.starts_with("mpc_"))
+    {
+        anyhow::bail!(
+            "{}: --candidates `{c}` is a residual column (a target), not a feature: pass state \
+             or input columns such as vx, vy, yaw_rate, steer",
+            args.residuals.display()
+        );
+    }
     let (input, dropped) =
         features::io::input_from_dataframe(&df, &args.residuals, target, &candidates)?;
     let pb = super::progress_bar(3, "features");

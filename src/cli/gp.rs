@@ -157,6 +157,9 @@ fn laps_of(lap: &[i64]) -> Vec<i64> {
 }
 
 fn fit(a: FitArgs) -> anyhow::Result<Outcome> {
+    let mut ins = vec![a.data.as_path()];
+    ins.extend(a.warm_from.as_deref());
+    super::check_outputs(&ins, &[super::Out::File(&a.out)])?;
     let outputs = resolve_outputs(a.target, &a.outputs);
     let table = read_table(&a.data, &a.features, &outputs)?;
     let mut holdout: Vec<i64> = Vec::new();
@@ -366,6 +369,7 @@ const LEVELS: [(f64, f64); 11] = [
 ];
 
 fn validate(a: ValidateArgs) -> anyhow::Result<Outcome> {
+    super::check_outputs(&[&a.model, &a.data], &[super::Out::Dir(&a.out)])?;
     let (model, _) = GpModel::load_with_header(&a.model)
         .with_context(|| format!("reading {}", a.model.display()))?;
     let names = model.names();
@@ -564,6 +568,7 @@ fn write_predictions(path: &Path, header: &Header, table: &Table) -> anyhow::Res
 }
 
 fn predict(a: PredictArgs) -> anyhow::Result<Outcome> {
+    super::check_outputs(&[&a.model, &a.data], &[super::Out::File(&a.out)])?;
     let (model, _) = GpModel::load_with_header(&a.model)
         .with_context(|| format!("reading {}", a.model.display()))?;
     let names = model.names();

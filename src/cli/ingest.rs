@@ -54,6 +54,16 @@ pub struct Args {
 
 /// Runs `pitwall ingest`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    let summary_path = table::summary_path(&args.out);
+    {
+        let mut ins: Vec<&std::path::Path> = args.logs.iter().map(PathBuf::as_path).collect();
+        ins.extend(args.track.as_deref());
+        ins.extend(args.columns.as_deref());
+        super::check_outputs(
+            &ins,
+            &[super::Out::File(&args.out), super::Out::File(&summary_path)],
+        )?;
+    }
     let track = Track::load_or_default(args.track.as_deref()).context("loading the track")?;
     let columns = args
         .columns
@@ -107,7 +117,6 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     let header = Header::new(table::LAPS_SCHEMA, table::TABLE_VERSION)
         .with_inputs(&inputs)
         .with_config(&cfg);
-    let summary_path = table::summary_path(&args.out);
     let mut summary_header = header.clone();
     summary_header.schema = table::SUMMARY_SCHEMA.into();
     // Both files are complete or absent: each is written to a temporary file and renamed.

@@ -13,6 +13,7 @@ pub mod residuals;
 pub mod sim;
 pub mod sysid;
 
+use std::path::Path;
 use std::process::ExitCode;
 
 /// What a subcommand reports back to `main`.
@@ -63,6 +64,54 @@ fn is_broken_pipe(e: &anyhow::Error) -> bool {
         c.downcast_ref::<std::io::Error>()
             .is_some_and(|io| io.kind() == std::io::ErrorKind::BrokenPipe)
     })
+}
+
+/// What a command will write: a file or a folder.
+#[derive(Debug, Clone, Copy)]
+pub enum Out<'a> {
+    /// A file, written by rename from a temporary file.
+    File(&'a Path),
+    /// A folder the command fills.
+    Dir(&'a Path),
+}
+
+/// Checks every output of a command before it does any work: an output that is one of the
+/// command's inputs (it would replace the data it was made from), a file where a folder is
+/// needed or a folder where a file is needed fails here, so a failure never leaves the
+/// outputs written before it behind.
+pub fn check_outputs(inputs: &[&Path], outputs: &[Out<'_>]) -> anyhow::Result<()> {
+    let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => false,
+    };
+    for o in outputs {
+        let (path, want_dir) = match *o {
+            Out::File(p) => (p, false),
+            Out::Dir(p) => (p, true),
+        };
+        if let Some(input) = inputs.iter().find(|i| same(i, path)) {
+            anyhow::bail!(
+                "{}: this output is also an input ({}); writing it would replace the data it is \
+                 made from: pass another output path",
+                path.display(),
+                input.display()
+            );
+        }
+        match std::fs::metadata(path) {
+            Ok(m) if m.is_dir() && !want_dir => anyhow::bail!(
+                "{}: is a folder, and a file is written here: pass a file path (or remove the \
+                 folder)",
+                path.display()
+            ),
+            Ok(m) if !m.is_dir() && want_dir => anyhow::bail!(
+                "{}: is a file, and a folder of outputs is written here: pass a folder path (or \
+                 remove the file)",
+                path.display()
+            ),
+            _ => {}
+        }
+    }
+    Ok(())
 }
 
 /// Prints a JSON value on stdout (the machine-readable summary of `--json`).

@@ -72,6 +72,12 @@ fn load_compensation(path: &std::path::Path) -> anyhow::Result<Box<dyn PlanCompe
 
 /// Runs `pitwall plan`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    let ins: Vec<&std::path::Path> = [&args.track, &args.vehicle, &args.gp, &args.warm]
+        .into_iter()
+        .flatten()
+        .map(|p| p.as_path())
+        .collect();
+    super::check_outputs(&ins, &[super::Out::File(&args.out)])?;
     if args.mode == PlanMode::Curvature {
         if args.gp.is_some() {
             bail!("--gp compensates the time-optimal planner's model: use it with --mode time");

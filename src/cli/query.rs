@@ -32,6 +32,11 @@ fn parse_table(s: &str) -> Result<(String, PathBuf), String> {
 
 /// Runs `pitwall query`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    if let Some(out) = &args.out {
+        let mut ins = vec![args.sql.as_path()];
+        ins.extend(args.tables.iter().map(|t| t.1.as_path()));
+        super::check_outputs(&ins, &[super::Out::File(out)])?;
+    }
     let text = std::fs::read_to_string(&args.sql)
         .with_context(|| format!("reading {}", args.sql.display()))?;
     let mut df = sql::run_query(&args.sql, &text, &args.tables)?;
@@ -52,7 +57,13 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
             "out": args.out.as_ref().map(|p| p.display().to_string()),
         }))?;
     } else if args.out.is_none() {
-        println!("{df}");
+        // As CSV: polars' table display needs its `fmt` feature, which is left out to keep
+        // the build small (without it `{df}` prints only the shape).
+        use polars::prelude::{CsvWriter, SerWriter};
+        let mut out = std::io::stdout().lock();
+        CsvWriter::new(&mut out)
+            .finish(&mut df)
+            .with_context(|| format!("printing the result of {}", args.sql.display()))?;
     } else {
         eprintln!(
             "wrote {} ({} rows)",

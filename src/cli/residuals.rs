@@ -53,6 +53,15 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         min_speed_m_s: args.min_speed,
     };
     config.validate()?;
+    let mut ins = vec![args.laps.as_path()];
+    ins.extend(args.vehicle.as_deref());
+    super::check_outputs(
+        &ins,
+        &[
+            super::Out::File(&args.out),
+            super::Out::File(&summary_path(&args.out)),
+        ],
+    )?;
     let vehicle = VehicleParams::load_or_default(args.vehicle.as_deref())
         .context("loading the vehicle file")?;
     let pb = super::progress_bar(3, "residuals");

@@ -55,6 +55,13 @@ pub struct Args {
 /// Runs `pitwall sim`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     // Before the run, so that a bad `--out` does not cost a whole run.
+    let ins: Vec<&std::path::Path> = args
+        .track
+        .iter()
+        .chain(&args.vehicle)
+        .map(|p| p.as_path())
+        .collect();
+    super::check_outputs(&ins, &[super::Out::File(&args.out)])?;
     pitwall::log::write::check_output_format(&args.out)?;
     let (track, vehicle, effects) = super::load_plant_setup(
         args.track.as_deref(),

@@ -148,6 +148,20 @@ fn write_figures(
 
 /// Runs `pitwall sysid`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    if !(args.shooting_horizon >= 0.0 && args.shooting_horizon.is_finite()) {
+        anyhow::bail!(
+            "--shooting-horizon {}: pass a horizon in seconds of at least 0 (0 skips the \
+             simulation-error refinement)",
+            args.shooting_horizon
+        );
+    }
+    super::check_outputs(
+        &[&args.laps, &args.vehicle],
+        &[
+            super::Out::File(&args.out),
+            super::Out::Dir(&report_dir(&args)),
+        ],
+    )?;
     let free = sysid::parse_free(&args.free)?;
     let config = SysidConfig {
         min_speed_m_s: args.min_speed,

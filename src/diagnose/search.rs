@@ -92,11 +92,31 @@ impl DiagnoseConfig {
                 ">= 5 m (the track's point spacing)",
             );
         }
-        if !(self.track_length_m.is_finite() && self.track_length_m > 2.0 * self.knot_spacing_m) {
+        if !(self.track_length_m.is_finite() && self.track_length_m > 0.0) {
             return bad(
                 "track length",
                 self.track_length_m.to_string(),
-                "a closed track longer than two knot spacings",
+                "a closed track of positive length",
+            );
+        }
+        if self.track_length_m <= 2.0 * self.knot_spacing_m {
+            return bad(
+                "knot-spacing",
+                self.knot_spacing_m.to_string(),
+                &format!(
+                    "less than half the track's length ({:.1} m)",
+                    self.track_length_m
+                ),
+            );
+        }
+        if self.max_effects == 0 {
+            return bad("max-effects", "0".into(), ">= 1 (0 would test nothing)");
+        }
+        if self.candidates.is_empty() {
+            return bad(
+                "candidates",
+                "an empty list".into(),
+                "at least one effect of EFFECTS.md (or leave --candidates out for all)",
             );
         }
         if !(self.ambiguity_margin.is_finite() && self.ambiguity_margin >= 0.0) {

@@ -217,6 +217,15 @@ impl Experiment<'_> {
                 }
             }
         }
+        if resume && !path.exists() {
+            return Err(ExperimentError::OutputFolder {
+                path,
+                message: "--resume: the folder holds no experiment to continue (its manifest is \
+                          missing): run without --resume to start one, or pass the folder of \
+                          the run to continue"
+                    .into(),
+            });
+        }
         store::write_manifest(&path, &want, &self.inputs)
     }
 

@@ -321,6 +321,12 @@ fn resume_gives_the_same_result_as_an_uninterrupted_run() {
     let e = exp.run(true, &mut |_| {}).unwrap_err().to_string();
     assert!(e.contains("settings"), "{e}");
     assert!(store::read_manifest(&s.manifest()).is_ok());
+    // A resume of a folder that holds no experiment is refused before anything runs.
+    let empty = tempfile::tempdir().unwrap();
+    exp.store = Store::new(&empty.path().join("none"));
+    let e = exp.run(true, &mut |_| {}).unwrap_err().to_string();
+    assert!(e.contains("no experiment to continue"), "{e}");
+    assert!(!exp.store.manifest().exists());
 }
 
 #[test]

@@ -37,6 +37,21 @@ pub enum GpError {
         /// The value found.
         value: f64,
     },
+    /// A column's values are finite but so large that its mean or spread overflows.
+    #[error(
+        "{context}: column `{column}` has a value ({value}) at row {row} so large that the \
+         column's spread overflows: drop or repair that row (or rescale the column)"
+    )]
+    Overflow {
+        /// What was being fitted.
+        context: String,
+        /// The column.
+        column: String,
+        /// Zero-based row of the largest magnitude.
+        row: usize,
+        /// The value found there.
+        value: f64,
+    },
     /// A feature (or output) has zero spread, so it cannot be standardised.
     #[error(
         "{context}: column `{column}` is constant ({value}): drop it from the feature or output list"

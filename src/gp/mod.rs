@@ -415,6 +415,20 @@ fn check_columns(
                 value,
             });
         }
+        let (mean, std) = mean_std(col);
+        if !(mean.is_finite() && std.is_finite())
+            && let Some((row, &value)) = col
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.abs().total_cmp(&b.1.abs()))
+        {
+            return Err(GpError::Overflow {
+                context: "training data".into(),
+                column: name.clone(),
+                row,
+                value,
+            });
+        }
     }
     Ok(n)
 }
@@ -1427,6 +1441,15 @@ mod tests {
         let e = GpModel::fit(&x, &y, &names, &cfg).unwrap_err();
         assert!(
             matches!(&e, GpError::NonFinite { column, .. } if column == "dvy"),
+            "{e}"
+        );
+        // Finite but so large that the spread overflows: refused (it made a model file with
+        // null fields that nothing could read).
+        let (x, mut y) = good();
+        y[0][4] = 1e300;
+        let e = GpModel::fit(&x, &y, &names, &cfg).unwrap_err();
+        assert!(
+            matches!(&e, GpError::Overflow { column, row: 4, .. } if column == "dvy"),
             "{e}"
         );
 

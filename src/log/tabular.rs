@@ -196,9 +196,30 @@ fn check_conversion(c: &Conversion, name: &str, top: bool) -> Result<(), String>
         }
     }
     if let Some(w) = c.window_s
-        && !(w > 0.0)
+        && !(w > 0.0 && w.is_finite())
     {
-        return Err(format!("`{name}`: window_s must be positive"));
+        return Err(format!("`{name}`: window_s must be positive and finite"));
+    }
+    if c.sum.as_ref().is_some_and(|t| t.is_empty()) {
+        return Err(format!("`{name}`: `sum` needs at least one term"));
+    }
+    for (key, v) in [
+        ("scale", c.scale),
+        ("offset", c.offset),
+        ("shift_s", c.shift_s),
+    ] {
+        if let Some(v) = v
+            && !v.is_finite()
+        {
+            return Err(format!("`{name}`: {key} = {v} must be a finite number"));
+        }
+    }
+    if let Some([lo, hi]) = c.clamp
+        && !(lo <= hi)
+    {
+        return Err(format!(
+            "`{name}`: clamp = [{lo}, {hi}] must be [low, high] with low <= high (no NaN)"
+        ));
     }
     Ok(())
 }
@@ -716,6 +737,23 @@ mod tests {
         assert!(e.to_string().contains("unknown unit `grad`"), "{e}");
         let e = ColumnMap::parse(p, "[signals]\nsteer = { unit = \"deg\" }\n").unwrap_err();
         assert!(e.to_string().contains("exactly one of"), "{e}");
+        // A reversed or NaN clamp and a non-finite scale are refused when the map is read
+        // (they reached f64::clamp, which panics, or made the signal all NaN).
+        for (spec, want) in [
+            ("clamp = [1.0, -1.0]", "low <= high"),
+            ("clamp = [nan, 1.0]", "low <= high"),
+            ("scale = inf", "scale = inf must be a finite number"),
+            ("shift_s = nan", "shift_s = NaN must be a finite number"),
+        ] {
+            let text = format!("[signals]\npedal = {{ column = \"p\", {spec} }}\n");
+            let e = ColumnMap::parse(p, &text).unwrap_err().to_string();
+            assert!(
+                e.contains("m.toml") && e.contains("`pedal`") && e.contains(want),
+                "{e}"
+            );
+        }
+        let e = ColumnMap::parse(p, "[signals]\npedal = { sum = [] }\n").unwrap_err();
+        assert!(e.to_string().contains("at least one term"), "{e}");
     }
 
     #[test]

@@ -207,9 +207,7 @@ fn render<D: Draw>(
         source,
     };
     std::fs::create_dir_all(&dir).map_err(io)?;
-    let tmp = tempfile::Builder::new()
-        .prefix(".pitwall-")
-        .suffix(".png")
+    let tmp = artefact::temp_builder(".png")
         .tempfile_in(&dir)
         .map_err(io)?;
     {

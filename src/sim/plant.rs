@@ -479,11 +479,13 @@ impl<'a> Plant<'a> {
         effects: &EffectsConfig,
         config: &PlantConfig,
     ) -> Result<Self, SimError> {
-        if !(config.rate_hz.is_finite() && config.rate_hz >= 500.0) {
+        // 100 kHz: 200 times the rate RK4 needs; above it a lap is hours of pure round-off.
+        if !(config.rate_hz.is_finite() && (500.0..=100_000.0).contains(&config.rate_hz)) {
             return Err(SimError::InvalidConfig {
                 field: "plant rate (--plant-rate-hz)".into(),
                 value: config.rate_hz,
-                need: "at least 500 Hz (RK4 resolves the fastest chassis modes from there)".into(),
+                need: "500 to 100000 Hz (RK4 resolves the fastest chassis modes from 500 Hz)"
+                    .into(),
             });
         }
         let effects = effects.resolved(vehicle);

@@ -398,7 +398,27 @@ impl VehicleParams {
                 Ok(())
             }
         };
+        // Upper bounds far above any road or race car: a value past them is a unit slip (g
+        // for kg, mm for m) or a typo, and it made the integrators hang or overflow.
+        let at_most = |key: &str, v: f64, max: f64, unit: &str| -> Result<(), VehicleError> {
+            if v > max {
+                bad(key, v, &format!("at most {max} {unit}; is it in {unit}?"))
+            } else {
+                Ok(())
+            }
+        };
         let c = &self.chassis;
+        at_most("chassis.mass_kg", c.mass_kg, 1e5, "kg")?;
+        at_most("chassis.izz_kg_m2", c.izz_kg_m2, 1e7, "kg m^2")?;
+        for (key, v) in [
+            ("chassis.lf_m", c.lf_m),
+            ("chassis.lr_m", c.lr_m),
+            ("chassis.h_cg_m", c.h_cg_m),
+            ("chassis.track_width_m", c.track_width_m),
+            ("chassis.chassis_width_m", c.chassis_width_m),
+        ] {
+            at_most(key, v, 20.0, "m")?;
+        }
         pos("chassis.mass_kg", c.mass_kg)?;
         pos("chassis.lf_m", c.lf_m)?;
         pos("chassis.lr_m", c.lr_m)?;

@@ -278,6 +278,16 @@ fn vehicle_file_round_trip_and_validation() {
         "{e}"
     );
 
+    // A mass in grams (or a typo) is refused by name, not left to overflow the integrators.
+    let text = super::DEFAULT_VEHICLE_TOML.replace("mass_kg = 1161.25", "mass_kg = 1161250.0");
+    let e = VehicleParams::from_toml_str(&text, Path::new("g.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("g.toml") && e.contains("chassis.mass_kg") && e.contains("at most 100000 kg"),
+        "{e}"
+    );
+
     let text = super::DEFAULT_VEHICLE_TOML.replace("izz_kg_m2 = 2106.9543", "");
     let e = VehicleParams::from_toml_str(&text, Path::new("miss.toml"))
         .unwrap_err()

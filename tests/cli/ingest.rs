@@ -227,6 +227,50 @@ fn queries_run_over_the_lap_table() {
         "--json",
     ]));
     assert_eq!(j["rows"], 2, "{j}");
+    // Without --out or --json the rows are printed, as CSV: a header line and one line per
+    // row (polars' own display prints only the shape in this build).
+    let r = run(&[
+        "query",
+        s(&queries.join("lap_times.sql")),
+        "--table",
+        &sum_arg,
+    ]);
+    assert_eq!(r.code, 0, "{}", r.stderr);
+    let lines: Vec<&str> = r.stdout.lines().collect();
+    assert_eq!(lines.len(), 3, "{}", r.stdout);
+    let cols: Vec<&str> = lines[0].split(',').collect();
+    assert_eq!(
+        cols,
+        j["columns"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c.as_str().unwrap())
+            .collect::<Vec<_>>()
+    );
+    // An output that is an input is refused before anything is written: the lap table stays.
+    let before = std::fs::read(&out).unwrap();
+    let r = run(&["ingest", s(&mcap), "--out", s(&mcap)]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("also an input"), "{}", r.stderr);
+    let r = run(&[
+        "query",
+        s(&queries.join("lap_summary.sql")),
+        "--table",
+        &laps_arg,
+        "--out",
+        s(&out),
+    ]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("also an input"), "{}", r.stderr);
+    assert_eq!(std::fs::read(&out).unwrap(), before);
+    // A sidecar path that is a folder fails before the main file is written.
+    let blocked = dir.path().join("blocked.parquet");
+    std::fs::create_dir(table::summary_path(&blocked)).unwrap();
+    let r = run(&["ingest", s(&mcap), "--out", s(&blocked)]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("is a folder"), "{}", r.stderr);
+    assert!(!blocked.exists());
     // A bad query names the SQL file and the tables it could use.
     let bad = dir.path().join("bad.sql");
     std::fs::write(&bad, "SELECT nope FROM laps").unwrap();
