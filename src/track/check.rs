@@ -82,6 +82,32 @@ pub(super) fn validate_raw(
         });
     }
     let length = length_open + gap;
+    // A point far off its neighbours is a typo, not a corner: it made the smoothing and the
+    // planners run for ever on a spike.
+    let jump = (50.0 * median).max(500.0);
+    if let Some(i) = (0..n - 1)
+        .find(|&i| (clean.x_m[i + 1] - clean.x_m[i]).hypot(clean.y_m[i + 1] - clean.y_m[i]) > jump)
+    {
+        let d = (clean.x_m[i + 1] - clean.x_m[i]).hypot(clean.y_m[i + 1] - clean.y_m[i]);
+        return Err(TrackError::Parse {
+            path: path.to_path_buf(),
+            line: clean.line[i + 1],
+            message: format!(
+                "this point is {d:.0} m from the one before (median spacing {median:.1} m): a \
+                 stray point? fix or drop the row"
+            ),
+        });
+    }
+    // The Nordschleife with its GP loop is about 26 km: 100 km is no circuit, and the arc
+    // length grid of a longer one (one sample per metre) would not fit in memory.
+    const MAX_LENGTH_M: f64 = 100_000.0;
+    if length > MAX_LENGTH_M {
+        return Err(TrackError::TooLong {
+            path: path.to_path_buf(),
+            length_m: length,
+            max_m: MAX_LENGTH_M,
+        });
+    }
     if length < config.min_length_m {
         return Err(TrackError::TooShort {
             path: path.to_path_buf(),

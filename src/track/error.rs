@@ -39,6 +39,19 @@ pub enum TrackError {
         /// The offending value as text.
         value: String,
     },
+    /// Longer than any circuit: a unit slip or a stray point.
+    #[error(
+        "{path}: track is {length_m:.0} m long; circuits of up to {max_m:.0} m are taken: are \
+         the coordinates in metres?"
+    )]
+    TooLong {
+        /// The track file.
+        path: PathBuf,
+        /// Its closed length (m).
+        length_m: f64,
+        /// The longest accepted (m).
+        max_m: f64,
+    },
     /// Too few points or too short to be a circuit.
     #[error("{path}: track too short: {what}; a circuit needs at least {need}")]
     TooShort {

@@ -319,6 +319,18 @@ fn bad_tracks_are_refused_with_clear_errors() {
     let e = build(&knot).unwrap_err();
     assert!(matches!(e, TrackError::SelfIntersecting { .. }), "{e}");
 
+    // A stray point 1000 km out (a typo) is named by its line; it made the build hang.
+    let mut spike = circle(200.0, 250, true);
+    spike.x_m[100] = 1e6;
+    let e = build(&spike).unwrap_err();
+    assert!(matches!(e, TrackError::Parse { line: 102, .. }), "{e}");
+    assert!(e.to_string().contains("stray point"), "{e}");
+
+    // A circle of radius 10 000 km: coordinates not in metres.
+    let e = build(&circle(1e7, 300, true)).unwrap_err();
+    assert!(matches!(e, TrackError::TooLong { .. }), "{e}");
+    assert!(e.to_string().contains("in metres"), "{e}");
+
     // NaN in a file.
     let text = "# x_m,y_m,w_tr_right_m,w_tr_left_m\n0,0,5,5\nnan,1,5,5\n";
     let e = io::parse_csv(text, Path::new("bad.csv")).unwrap_err();
