@@ -28,7 +28,13 @@ struct Fixture {
 fn fixture() -> &'static Fixture {
     static F: OnceLock<Fixture> = OnceLock::new();
     F.get_or_init(|| {
-        let dir = std::env::temp_dir().join(format!("pitwall_diagnose_{}", std::process::id()));
+        // Under cargo's own scratch folder (`target/tmp`), one fixed name emptied at start: a
+        // static is never dropped, so a TempDir here would never be removed, and a folder per
+        // process under /tmp left some 360 MB of logs behind on every run.
+        let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("diagnose-fixture");
+        if dir.exists() {
+            std::fs::remove_dir_all(&dir).unwrap();
+        }
         std::fs::create_dir_all(&dir).unwrap();
         let text = std::fs::read_to_string(
             Path::new(env!("CARGO_MANIFEST_DIR")).join("data/tracks/pitwall-ring.csv"),
