@@ -312,13 +312,66 @@ pub fn write_json<T: Serialize>(
     write_bytes_atomic(path, format!("{text}\n").as_bytes())
 }
 
+/// Where `bytes` stop being UTF-8, as a message with the fix: a file saved in another
+/// encoding (Latin-1, UTF-16 from a spreadsheet) otherwise gets only "invalid utf-8".
+/// `None` when they are UTF-8.
+pub fn utf8_problem(bytes: &[u8]) -> Option<String> {
+    let e = std::str::from_utf8(bytes).err()?;
+    let at = e.valid_up_to();
+    let before = &bytes[..at];
+    let line = 1 + before.iter().filter(|&&b| b == b'\n').count();
+    let col = 1 + before.iter().rev().take_while(|&&b| b != b'\n').count();
+    let utf16 = bytes.starts_with(&[0xff, 0xfe]) || bytes.starts_with(&[0xfe, 0xff]);
+    Some(format!(
+        "not UTF-8 text: byte 0x{:02x} at line {line}, column {col}{}; save the file as UTF-8 \
+         (e.g. `iconv -f {} -t utf-8 IN > OUT`)",
+        bytes[at],
+        if utf16 {
+            " (the file starts like UTF-16)"
+        } else {
+            ""
+        },
+        if utf16 { "utf-16" } else { "latin1" }
+    ))
+}
+
+/// Reads a text file; a file that is not UTF-8 gets an `InvalidData` error saying where and
+/// how to convert it ([`utf8_problem`]).
+pub fn read_text(path: &Path) -> std::io::Result<String> {
+    let bytes = std::fs::read(path)?;
+    match utf8_problem(&bytes) {
+        Some(m) => Err(std::io::Error::new(std::io::ErrorKind::InvalidData, m)),
+        None => Ok(String::from_utf8(bytes).expect("checked")),
+    }
+}
+
+/// The fields of one CSV line separated by `sep`: a separator inside double quotes
+/// separates nothing, and `""` inside quotes is a literal quote.
+pub fn split_csv_fields(line: &str, sep: char) -> Vec<String> {
+    let mut out = vec![String::new()];
+    let mut quoted = false;
+    let mut chars = line.chars().peekable();
+    while let Some(c) = chars.next() {
+        match c {
+            '"' if quoted && chars.peek() == Some(&'"') => {
+                chars.next();
+                out.last_mut().expect("non-empty").push('"');
+            }
+            '"' => quoted = !quoted,
+            c if c == sep && !quoted => out.push(String::new()),
+            c => out.last_mut().expect("non-empty").push(c),
+        }
+    }
+    out
+}
+
 /// Reads a JSON artefact, checking its schema and version.
 pub fn read_json<T: for<'de> Deserialize<'de>>(
     path: &Path,
     schema: &str,
     max_version: u32,
 ) -> Result<(Header, T), ArtefactError> {
-    let text = std::fs::read_to_string(path).map_err(|source| ArtefactError::Io {
+    let text = read_text(path).map_err(|source| ArtefactError::Io {
         path: path.to_path_buf(),
         source,
     })?;
@@ -355,6 +408,27 @@ mod tests {
     struct Body {
         a: f64,
         names: Vec<String>,
+    }
+
+    #[test]
+    fn non_utf8_text_is_located_and_the_fix_named() {
+        assert_eq!(utf8_problem("vx,vy\n1,2\n".as_bytes()), None);
+        let m = utf8_problem(b"t,vx\n0,1\n2,\xe9\n").unwrap();
+        assert!(
+            m.contains("0xe9") && m.contains("line 3, column 3") && m.contains("iconv -f latin1"),
+            "{m}"
+        );
+        let m = utf8_problem(b"\xff\xfet\x00").unwrap();
+        assert!(
+            m.contains("line 1, column 1") && m.contains("UTF-16"),
+            "{m}"
+        );
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("v.toml");
+        std::fs::write(&p, b"mass_kg = 1\xff\n").unwrap();
+        let e = read_text(&p).unwrap_err();
+        assert_eq!(e.kind(), std::io::ErrorKind::InvalidData);
+        assert!(e.to_string().contains("line 1, column 12"), "{e}");
     }
 
     #[test]

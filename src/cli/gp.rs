@@ -7,7 +7,7 @@ use anyhow::{Context, bail};
 use serde_json::{Map, Value, json};
 
 use pitwall::artefact::{Header, sha256_file};
-use pitwall::gp::io::{GpTable, read_table};
+use pitwall::gp::io::{GpTable, read_table, read_table_for_model};
 use pitwall::gp::{GpConfig, GpModel, GpNames, Solver};
 use pitwall::report::plot::{self, Figure, Series};
 use pitwall::report::table::Table;
@@ -373,7 +373,7 @@ fn validate(a: ValidateArgs) -> anyhow::Result<Outcome> {
     let (model, _) = GpModel::load_with_header(&a.model)
         .with_context(|| format!("reading {}", a.model.display()))?;
     let names = model.names();
-    let all = read_table(&a.data, &names.features, &names.outputs)?;
+    let all = read_table_for_model(&a.data, &names, true)?;
     let (rows, laps) = evaluation_rows(&a, &model, &all)?;
     let test = all.select(&rows);
     let pred = model.predict_table(&test.features);
@@ -572,7 +572,27 @@ fn predict(a: PredictArgs) -> anyhow::Result<Outcome> {
     let (model, _) = GpModel::load_with_header(&a.model)
         .with_context(|| format!("reading {}", a.model.display()))?;
     let names = model.names();
-    let data = read_table(&a.data, &names.features, &[])?;
+    let data = read_table_for_model(&a.data, &names, false)?;
+    // A value so far out that it overflows when standardised would be written as an empty
+    // (NaN) cell; refuse it by row and column instead.
+    let mut z = vec![0.0; names.features.len()];
+    for row in 0..data.n {
+        for (zd, c) in z.iter_mut().zip(&data.features) {
+            *zd = c[row];
+        }
+        if let Some(d) = model.unusable_feature(&z) {
+            let (mean, std) = model.feature_scaling();
+            anyhow::bail!(
+                "{}: row {row}: feature `{}` = {:e} is too far from the training data (mean \
+                 {:.4}, std {:.4}) to predict at: drop or repair the row",
+                a.data.display(),
+                names.features[d],
+                z[d],
+                mean[d],
+                std[d]
+            );
+        }
+    }
     let pred = model.predict_table(&data.features);
     let mut table = Table::new();
     for (name, col) in names.features.iter().zip(&data.features) {

@@ -203,9 +203,22 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
             "out": args.out.display().to_string(),
         }))?;
     } else {
+        // A curvature plan solves no NLP (status `NotSolved`); what converges or not is its
+        // Gauss-Newton sequence of QPs.
+        let how = match s.mode {
+            PlanMode::Curvature => format!(
+                "Gauss-Newton {} after {} QPs",
+                if s.converged {
+                    "converged"
+                } else {
+                    "not converged"
+                },
+                s.iterations
+            ),
+            PlanMode::Time => format!("{:?} after {} iterations", s.status, s.iterations),
+        };
         eprintln!(
-            "{} plan of {} ({} stages): lap {:.3} s, {:?} after {} iterations, violation {:.1e}, \
-             {:.1} s -> {}",
+            "{} plan of {} ({} stages): lap {:.3} s, {how}, violation {:.1e}, {:.1} s -> {}",
             match s.mode {
                 PlanMode::Curvature => "curvature-optimal",
                 PlanMode::Time => "time-optimal",
@@ -213,8 +226,6 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
             s.track,
             s.stages,
             s.lap_time_s,
-            s.status,
-            s.iterations,
             s.max_constraint_violation,
             s.solve_seconds,
             args.out.display()

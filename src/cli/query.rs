@@ -37,7 +37,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         ins.extend(args.tables.iter().map(|t| t.1.as_path()));
         super::check_outputs(&ins, &[super::Out::File(out)])?;
     }
-    let text = std::fs::read_to_string(&args.sql)
+    let text = pitwall::artefact::read_text(&args.sql)
         .with_context(|| format!("reading {}", args.sql.display()))?;
     let mut df = sql::run_query(&args.sql, &text, &args.tables)?;
     if let Some(out) = &args.out {

@@ -81,6 +81,15 @@ impl FeatureConfig {
                 "at least 20 replicates for a 95 % percentile interval",
             );
         }
+        // Each replicate re-scores every candidate (distance correlation included): 10 000
+        // already pins a 95 % interval's ends to a few parts in a thousand.
+        if self.bootstrap > 10_000 {
+            return bad(
+                "bootstrap",
+                self.bootstrap.to_string(),
+                "at most 10000 replicates (default 200); more do not move the interval",
+            );
+        }
         if !(self.level > 0.5 && self.level < 1.0) {
             return bad("level", self.level.to_string(), "a level in (0.5, 1)");
         }

@@ -186,3 +186,23 @@ fn too_few_rows_says_how_many_are_needed() {
     let msg = e.to_string();
     assert!(msg.contains("need at least 700"), "{msg}");
 }
+
+#[test]
+fn replicate_counts_outside_20_to_10000_are_refused_by_name() {
+    for n in [5, 1_000_000] {
+        let c = FeatureConfig {
+            bootstrap: n,
+            ..FeatureConfig::default()
+        };
+        let e = c.validate().unwrap_err();
+        assert!(
+            matches!(&e, FeatureError::InvalidConfig { name, .. } if name == "bootstrap"),
+            "{e}"
+        );
+    }
+    let c = FeatureConfig {
+        bootstrap: 10_000,
+        ..FeatureConfig::default()
+    };
+    assert!(c.validate().is_ok());
+}

@@ -256,6 +256,46 @@ pub fn read_table(
     features: &[String],
     outputs: &[String],
 ) -> Result<GpTable, GpError> {
+    read_table_with(
+        path,
+        features,
+        outputs,
+        "pass `--features` with columns of this table",
+        "pass `--outputs` (and `--target`) naming columns of this table",
+    )
+}
+
+/// Reads the columns a fitted model needs (its features, and its outputs when `outputs`),
+/// for `gp validate` and `gp predict`: a missing column is one the model was fitted on, not
+/// a flag to change.
+pub fn read_table_for_model(
+    path: &Path,
+    names: &crate::gp::GpNames,
+    outputs: bool,
+) -> Result<GpTable, GpError> {
+    let hint = |what: &str, cols: &[String]| {
+        format!(
+            "the model was fitted on the {what} {}: give a table with those columns (e.g. the \
+             residual table of the same kind)",
+            cols.join(", ")
+        )
+    };
+    read_table_with(
+        path,
+        &names.features,
+        if outputs { &names.outputs } else { &[] },
+        &hint("features", &names.features),
+        &hint("outputs", &names.outputs),
+    )
+}
+
+fn read_table_with(
+    path: &Path,
+    features: &[String],
+    outputs: &[String],
+    feature_hint: &str,
+    output_hint: &str,
+) -> Result<GpTable, GpError> {
     use crate::report::{ReportError, table};
     let df = table::read_table(path)?;
     let read = |name: &str, hint: &str| -> Result<Vec<f64>, GpError> {
@@ -273,16 +313,11 @@ pub fn read_table(
     };
     let features = features
         .iter()
-        .map(|f| read(f, "pass `--features` with columns of this table"))
+        .map(|f| read(f, feature_hint))
         .collect::<Result<Vec<_>, _>>()?;
     let outputs = outputs
         .iter()
-        .map(|o| {
-            read(
-                o,
-                "pass `--outputs` (and `--target`) naming columns of this table",
-            )
-        })
+        .map(|o| read(o, output_hint))
         .collect::<Result<Vec<_>, _>>()?;
     let lap = if table::has_column(&df, "lap") {
         Some(table::column_i64(&df, path, "lap", "")?)
@@ -355,6 +390,17 @@ mod tests {
         let e = read_table(&p, &s(&["vy"]), &s(&["plan_dvy"])).unwrap_err();
         assert!(
             e.to_string().contains("`plan_dvy`, row 1") && e.to_string().contains("not finite"),
+            "{e}"
+        );
+        // Columns a model needs: the message names the model's columns, not a flag.
+        let names = crate::gp::GpNames::new(&["vy", "yaw_rate"], &["plan_dvy"]);
+        let e = read_table_for_model(&p, &names, false)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("no column `yaw_rate`")
+                && e.contains("fitted on the features vy, yaw_rate")
+                && !e.contains("--features"),
             "{e}"
         );
         let t = read_table(&p, &s(&["vy", "steer"]), &[]).unwrap();

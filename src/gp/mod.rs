@@ -184,6 +184,14 @@ impl GpConfig {
         if self.max_hyper < 2 {
             return bad("max_hyper", "must be at least 2 (the paper uses 4000)");
         }
+        // Each restart is a full L-BFGS search on the screening subset: past a few dozen
+        // they cost minutes and find the same optimum (the default is 4).
+        if self.restarts > MAX_RESTARTS {
+            return bad(
+                "restarts",
+                "must be at most 64 random starts (default 4); more find the same optimum",
+            );
+        }
         if self.screen_n < 2 {
             return bad("screen_n", "must be at least 2 (default 500)");
         }
@@ -241,6 +249,9 @@ impl GpConfig {
         Ok(())
     }
 }
+
+/// Largest number of random restarts of the hyperparameter search.
+pub const MAX_RESTARTS: usize = 64;
 
 /// Names of the feature and output columns.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -1505,6 +1516,17 @@ mod tests {
             bad.validate(),
             Err(GpError::InvalidConfig {
                 field: "jitter",
+                ..
+            })
+        ));
+        let bad = GpConfig {
+            restarts: 1_000_000,
+            ..GpConfig::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(GpError::InvalidConfig {
+                field: "restarts",
                 ..
             })
         ));

@@ -273,6 +273,24 @@ impl GpModel {
             .collect()
     }
 
+    /// The first feature of the query row `z` that cannot be standardised (its value, or its
+    /// distance from the training mean in length scales, is not finite): predictions there
+    /// are NaN. `None` when the row is usable.
+    pub fn unusable_feature(&self, z: &[f64]) -> Option<usize> {
+        let mut a = [0.0; MAX_DIM];
+        for o in &self.outputs {
+            if !scale_query(self, z, &o.hyper.length_scales, &mut a) {
+                return (0..z.len()).find(|&d| !a[d].is_finite());
+            }
+        }
+        None
+    }
+
+    /// Mean and standard deviation of each feature of the training data (data units).
+    pub fn feature_scaling(&self) -> (&[f64], &[f64]) {
+        (&self.scaling.mean, &self.scaling.std)
+    }
+
     fn max_rank(&self) -> usize {
         self.outputs
             .iter()

@@ -142,7 +142,7 @@ impl ProcessConfig {
             || self.sg_window > 1001
         {
             return Err(LogError::Config(format!(
-                "--sg-window {}: pass an odd window of at least sg-order + 2 = {} samples",
+                "--sg-window {}: pass an odd window of sg-order + 2 = {} to 1001 samples",
                 self.sg_window,
                 self.sg_order + 2
             )));
@@ -1366,5 +1366,25 @@ pub(crate) mod tests {
             "{:?}",
             out.warnings
         );
+    }
+
+    #[test]
+    fn savitzky_golay_windows_outside_their_range_name_both_limits() {
+        for w in [4, 8, 1003] {
+            let cfg = ProcessConfig {
+                sg_window: w,
+                ..ProcessConfig::default()
+            };
+            let m = cfg.validate().unwrap_err().to_string();
+            assert!(
+                m.contains(&format!("--sg-window {w}")) && m.contains("5 to 1001"),
+                "{m}"
+            );
+        }
+        let cfg = ProcessConfig {
+            sg_window: 1001,
+            ..ProcessConfig::default()
+        };
+        assert!(cfg.validate().is_ok());
     }
 }

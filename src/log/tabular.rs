@@ -134,7 +134,7 @@ pub fn unit_factor(unit: &str) -> Option<f64> {
 impl ColumnMap {
     /// Reads and checks a column map.
     pub fn load(path: &Path) -> Result<Self, LogError> {
-        let text = std::fs::read_to_string(path).map_err(|e| LogError::io(path, e))?;
+        let text = crate::artefact::read_text(path).map_err(|e| LogError::io(path, e))?;
         Self::parse(path, &text)
     }
 
@@ -257,7 +257,15 @@ pub fn read_csv_bytes(
     bytes: &[u8],
     map: Option<&ColumnMap>,
 ) -> Result<ReadOutcome, LogError> {
+    if let Some(message) = crate::artefact::utf8_problem(bytes) {
+        return Err(LogError::Decode {
+            path: path.to_path_buf(),
+            what: "the CSV text".into(),
+            message,
+        });
+    }
     let (names, skip) = csv_header(path, bytes)?;
+    check_row_lengths(path, bytes, skip, names.len())?;
     let opts = CsvReadOptions::default()
         .with_has_header(false)
         .with_skip_lines(skip)
@@ -313,8 +321,9 @@ fn csv_header(path: &Path, bytes: &[u8]) -> Result<(Vec<String>, usize), LogErro
         }
     }
     let split = |l: &str| -> Vec<String> {
-        l.split(',')
-            .map(|c| c.trim().trim_matches('"').to_string())
+        crate::artefact::split_csv_fields(l, ',')
+            .into_iter()
+            .map(|c| c.trim().to_string())
             .collect()
     };
     let looks_numeric = |l: &str| {
@@ -341,6 +350,28 @@ fn csv_header(path: &Path, bytes: &[u8]) -> Result<(Vec<String>, usize), LogErro
             what: "no header and no data rows".into(),
         }),
     }
+}
+
+/// Refuses a data row with more or fewer fields than the header: the reader would pad it
+/// with nulls and the error would only come later, as NaN samples of some signal.
+fn check_row_lengths(path: &Path, bytes: &[u8], skip: usize, want: usize) -> Result<(), LogError> {
+    let text = std::str::from_utf8(bytes).expect("checked for UTF-8 by the caller");
+    for (i, line) in text.lines().enumerate().skip(skip) {
+        if line.trim().is_empty() || line.trim_start().starts_with('#') {
+            continue;
+        }
+        let fields = crate::artefact::split_csv_fields(line, ',').len();
+        if fields != want {
+            return Err(LogError::Decode {
+                path: path.to_path_buf(),
+                what: format!("line {}", i + 1),
+                message: format!(
+                    "{fields} fields where the header has {want}: fix or drop the row"
+                ),
+            });
+        }
+    }
+    Ok(())
 }
 
 /// A column as f64 with nulls; `None` when missing.
@@ -711,6 +742,30 @@ mod tests {
             "{:?}",
             out.warnings
         );
+    }
+
+    #[test]
+    fn a_short_or_long_row_is_refused_by_line_and_not_read_as_nan() {
+        let short = CSV.replace("0.1,2,2,0.1,10,0,0,0.02,0.5,8", "0.1,2,2,0.1");
+        let m = read_csv_bytes(Path::new("r.csv"), short.as_bytes(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("r.csv")
+                && m.contains("line 5")
+                && m.contains("4 fields where the header has 10"),
+            "{m}"
+        );
+        let long = CSV.replace(",7\n", ",7,9\n");
+        let m = read_csv_bytes(Path::new("r.csv"), long.as_bytes(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(m.contains("line 4") && m.contains("11 fields"), "{m}");
+        // A comma inside quotes separates nothing.
+        let quoted = CSV.replace(",wheel\n", ",\"wheel, left\"\n");
+        let out = read_csv_bytes(Path::new("q.csv"), quoted.as_bytes(), None).unwrap();
+        assert_eq!(out.log.extra_columns[0].name, "wheel, left");
+        assert_eq!(out.log.extra_columns[0].values, vec![7.0, 8.0]);
     }
 
     #[test]

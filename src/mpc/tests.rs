@@ -408,3 +408,44 @@ fn friction_circle_bound_leaves_a_x_what_the_lateral_acceleration_does_not_use()
         }
     }
 }
+
+#[test]
+fn a_plan_made_on_the_reversed_track_is_refused_though_the_length_matches() {
+    use crate::track::{DEFAULT_TRACK_CSV, TrackConfig, io::parse_csv};
+    use std::path::Path;
+    let (track, vehicle, plan) = ring_plan_at_grip(0.6);
+    let mut raw = parse_csv(DEFAULT_TRACK_CSV, Path::new("ring.csv")).unwrap();
+    // Driven the other way round from the same start point: left and right swap.
+    let rev = |v: &mut Vec<f64>| v[1..].reverse();
+    rev(&mut raw.x_m);
+    rev(&mut raw.y_m);
+    rev(&mut raw.w_left_m);
+    rev(&mut raw.w_right_m);
+    std::mem::swap(&mut raw.w_left_m, &mut raw.w_right_m);
+    if let Some(z) = raw.z_m.as_mut() {
+        rev(z);
+    }
+    if let Some(b) = raw.bank_rad.as_mut() {
+        rev(b);
+        b.iter_mut().for_each(|x| *x = -*x);
+    }
+    let reversed = Track::from_raw(
+        &raw,
+        "ring-reversed",
+        Path::new("ring.csv"),
+        &TrackConfig::default(),
+    )
+    .unwrap();
+    let l = track.length_m();
+    assert!((reversed.length_m() - l).abs() < 1e-3 * l);
+    let config = MpcConfig::default();
+    let e = MpcController::new(&reversed, &vehicle, &plan, None, &config)
+        .err()
+        .expect("a plan of the reversed track is refused");
+    let msg = e.to_string();
+    assert!(
+        matches!(e, MpcError::Plan { .. }) && msg.contains("reversed") && msg.contains("--track"),
+        "{msg}"
+    );
+    assert!(MpcController::new(&track, &vehicle, &plan, None, &config).is_ok());
+}

@@ -226,6 +226,36 @@ impl Table {
     }
 }
 
+/// Refuses a CSV that is not UTF-8 (saying where) or whose header names one column twice:
+/// polars would rename the second copy and every reader by name would silently take the
+/// first.
+fn check_csv_header(path: &Path, sep: char) -> Result<(), ReportError> {
+    let read = |message: String| ReportError::Read {
+        path: path.to_path_buf(),
+        message,
+    };
+    let bytes = std::fs::read(path).map_err(|e| read(e.to_string()))?;
+    if let Some(m) = crate::artefact::utf8_problem(&bytes) {
+        return Err(read(m));
+    }
+    let text = std::str::from_utf8(&bytes).expect("checked");
+    let Some(line) = text.lines().find(|l| !l.starts_with('#')) else {
+        return Ok(());
+    };
+    let names = crate::artefact::split_csv_fields(line.trim_end_matches('\r'), sep);
+    for (j, name) in names.iter().enumerate() {
+        if let Some(i) = names[..j].iter().position(|n| n == name) {
+            return Err(read(format!(
+                "the header names column `{name}` twice (columns {} and {}): rename one, or drop \
+                 the copy",
+                i + 1,
+                j + 1
+            )));
+        }
+    }
+    Ok(())
+}
+
 /// Reads a CSV (`.csv`, `#` lines skipped) or Parquet (`.parquet`) file.
 pub fn read_table(path: &Path) -> Result<DataFrame, ReportError> {
     let read = |message: String| ReportError::Read {
@@ -239,6 +269,7 @@ pub fn read_table(path: &Path) -> Result<DataFrame, ReportError> {
     match ext.as_str() {
         "csv" | "txt" | "tsv" => {
             let sep = if ext == "tsv" { b'\t' } else { b',' };
+            check_csv_header(path, sep as char)?;
             CsvReadOptions::default()
                 .with_has_header(true)
                 .with_infer_schema_length(Some(10_000))
@@ -456,6 +487,27 @@ mod tests {
             "{md}"
         );
         assert!(md.contains("| a,b | 1.00e-7 | 4 | -0.500 |"), "{md}");
+    }
+
+    #[test]
+    fn a_header_naming_a_column_twice_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("dup.csv");
+        std::fs::write(&p, "# schema: x\nvy,\"a,b\",steer,vy\n1,2,3,4\n").unwrap();
+        let e = read_table(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("dup.csv") && e.contains("`vy` twice") && e.contains("columns 1 and 4"),
+            "{e}"
+        );
+        std::fs::write(&p, b"vy,steer\n1,\xe92\n").unwrap();
+        let e = read_table(&p).unwrap_err().to_string();
+        assert!(
+            e.contains("not UTF-8") && e.contains("line 2, column 3"),
+            "{e}"
+        );
+        // A separator inside quotes is part of the name, not a second column.
+        std::fs::write(&p, "\"a,b\",a,b\n1,2,3\n").unwrap();
+        assert_eq!(read_table(&p).unwrap().width(), 3);
     }
 
     #[test]

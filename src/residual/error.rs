@@ -44,6 +44,20 @@ pub enum ResidualError {
         /// Why rows were dropped.
         why: String,
     },
+    /// The rows are not in time order.
+    #[error(
+        "{path}: column `t` goes backwards in {backward} of {steps} steps (first at usable row {row}): rows must be in time order within each source file; sort the table by source_file, t (e.g. `pitwall query` with ORDER BY) or re-run `pitwall ingest`"
+    )]
+    NotTimeOrdered {
+        /// The table.
+        path: PathBuf,
+        /// Steps where `t` decreases.
+        backward: usize,
+        /// Steps within one source file.
+        steps: usize,
+        /// First usable row where it decreases (0-based, after dropped rows).
+        row: usize,
+    },
     /// A setting is out of range.
     #[error("invalid setting `{name}` = {value}: {need}")]
     InvalidConfig {

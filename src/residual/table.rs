@@ -292,6 +292,7 @@ impl LapData {
         if pedal.is_some() {
             out.pedal = Some(pedal_kept);
         }
+        out.check_time_order()?;
         out.assign_segments();
         if s_total.is_some() {
             for (x, st) in out.x.iter_mut().zip(&s_total_kept) {
@@ -375,6 +376,35 @@ impl LapData {
                 }
             }
             self.segment.push(seg);
+        }
+    }
+
+    /// Refuses a table whose rows are not in time order within their source file (sorted
+    /// backwards, or shuffled). A few backward steps are kept, as segment breaks (tables
+    /// appended to each other); more than 1 % of the steps means the rows were reordered, and
+    /// every derivative and shooting window over them would be garbage.
+    fn check_time_order(&self) -> Result<(), ResidualError> {
+        let mut steps = 0usize;
+        let mut backward = 0usize;
+        let mut first = None;
+        for i in 1..self.len() {
+            if self.source_file[i] != self.source_file[i - 1] {
+                continue;
+            }
+            steps += 1;
+            if self.t_s[i] < self.t_s[i - 1] {
+                backward += 1;
+                first.get_or_insert(i);
+            }
+        }
+        match first {
+            Some(row) if backward * 100 > steps => Err(ResidualError::NotTimeOrdered {
+                path: self.path.clone(),
+                backward,
+                steps,
+                row,
+            }),
+            _ => Ok(()),
         }
     }
 

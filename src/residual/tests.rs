@@ -268,3 +268,25 @@ fn bad_settings_are_rejected() {
     };
     assert!(bad.validate().is_err());
 }
+
+#[test]
+fn rows_out_of_time_order_are_refused_but_appended_tables_are_kept() {
+    let (_, d) = laps(20.0, 10, 1);
+    let df = d.to_dataframe().unwrap();
+    let e = LapData::from_dataframe(&df.reverse(), Path::new("rev.parquet")).unwrap_err();
+    let msg = e.to_string();
+    assert!(
+        matches!(e, ResidualError::NotTimeOrdered { backward, steps, row: 1, .. }
+            if backward == steps && steps == d.len() - 1),
+        "{msg}"
+    );
+    assert!(
+        msg.contains("rev.parquet") && msg.contains("`t`") && msg.contains("sort"),
+        "{msg}"
+    );
+    // The same table twice, one after the other: one backward step, a segment break.
+    let twice = df.vstack(&df).unwrap();
+    let back = LapData::from_dataframe(&twice, Path::new("twice.parquet")).unwrap();
+    assert_eq!(back.len(), 2 * d.len());
+    assert_eq!(back.segment_ranges().len(), 2 * d.segment_ranges().len());
+}

@@ -371,7 +371,7 @@ impl EffectsConfig {
     /// Reads an effects TOML file: a table per effect that is on; missing keys take the
     /// defaults of `data/effects/default.toml`.
     pub fn from_file(path: &Path) -> Result<Self, SimError> {
-        let text = std::fs::read_to_string(path).map_err(|e| SimError::EffectsFile {
+        let text = crate::artefact::read_text(path).map_err(|e| SimError::EffectsFile {
             path: path.to_path_buf(),
             message: e.to_string(),
         })?;

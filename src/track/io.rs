@@ -42,7 +42,7 @@ const REQUIRED: [&str; 4] = ["x_m", "y_m", "w_tr_right_m", "w_tr_left_m"];
 
 /// Reads a TUM track CSV.
 pub fn read_csv(path: &Path) -> Result<RawTrack, TrackError> {
-    let text = std::fs::read_to_string(path).map_err(|source| TrackError::Io {
+    let text = crate::artefact::read_text(path).map_err(|source| TrackError::Io {
         path: path.to_path_buf(),
         source,
     })?;

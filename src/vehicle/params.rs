@@ -330,7 +330,7 @@ impl VehicleParams {
 
     /// Reads and validates a vehicle file.
     pub fn load(path: &Path) -> Result<Self, VehicleError> {
-        let text = std::fs::read_to_string(path).map_err(|source| VehicleError::Io {
+        let text = crate::artefact::read_text(path).map_err(|source| VehicleError::Io {
             path: path.to_path_buf(),
             source,
         })?;

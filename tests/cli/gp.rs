@@ -161,6 +161,35 @@ fn fit_validate_predict_on_csv_tables() {
         ],
     ));
     assert!(d.join("p.parquet").exists());
+
+    // A value that overflows when standardised: refused by row and column, nothing written
+    // (it used to come out as empty cells).
+    let text = std::fs::read_to_string(d.join("test.csv")).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let row3 = lines.iter().position(|l| !l.starts_with('#')).unwrap() + 4;
+    let rest = lines[row3].split_once(',').unwrap().1.to_string();
+    // vy has a standard deviation of about 0.58: standardising -1.79e308 overflows.
+    lines[row3] = format!("-1.79e308,{rest}");
+    std::fs::write(d.join("far.csv"), lines.join("\n") + "\n").unwrap();
+    let out = pitwall(
+        &d,
+        &[
+            "gp",
+            "predict",
+            "m.gp",
+            "--data",
+            "far.csv",
+            "--out",
+            "far_p.csv",
+        ],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(
+        err.contains("far.csv") && err.contains("row 3") && err.contains("`vy`"),
+        "{err}"
+    );
+    assert!(!d.join("far_p.csv").exists());
 }
 
 #[test]
