@@ -316,10 +316,15 @@ pub fn write_json<T: Serialize>(
 /// encoding (Latin-1, UTF-16 from a spreadsheet) otherwise gets only "invalid utf-8".
 /// `None` when they are UTF-8.
 pub fn utf8_problem(bytes: &[u8]) -> Option<String> {
+    utf8_problem_at(bytes, 1)
+}
+
+/// As [`utf8_problem`], for `bytes` that start at line `first_line` of their file.
+pub fn utf8_problem_at(bytes: &[u8], first_line: usize) -> Option<String> {
     let e = std::str::from_utf8(bytes).err()?;
     let at = e.valid_up_to();
     let before = &bytes[..at];
-    let line = 1 + before.iter().filter(|&&b| b == b'\n').count();
+    let line = first_line + before.iter().filter(|&&b| b == b'\n').count();
     let col = 1 + before.iter().rev().take_while(|&&b| b != b'\n').count();
     let utf16 = bytes.starts_with(&[0xff, 0xfe]) || bytes.starts_with(&[0xfe, 0xff]);
     Some(format!(
@@ -345,24 +350,109 @@ pub fn read_text(path: &Path) -> std::io::Result<String> {
     }
 }
 
-/// The fields of one CSV line separated by `sep`: a separator inside double quotes
-/// separates nothing, and `""` inside quotes is a literal quote.
+/// The fields of one CSV line separated by `sep` (quoting as in [`scan_csv`]).
 pub fn split_csv_fields(line: &str, sep: char) -> Vec<String> {
-    let mut out = vec![String::new()];
-    let mut quoted = false;
-    let mut chars = line.chars().peekable();
-    while let Some(c) = chars.next() {
-        match c {
-            '"' if quoted && chars.peek() == Some(&'"') => {
-                chars.next();
-                out.last_mut().expect("non-empty").push('"');
-            }
-            '"' => quoted = !quoted,
-            c if c == sep && !quoted => out.push(String::new()),
-            c => out.last_mut().expect("non-empty").push(c),
-        }
+    let mut out = Vec::new();
+    scan_csv(line, sep, |_, fields| {
+        out = fields.to_vec();
+        false
+    });
+    if out.is_empty() {
+        out.push(String::new());
     }
     out
+}
+
+/// Scans CSV text record by record, calling `record(line, fields)` (`line` 1-based, where the
+/// record starts) until it returns false. Quoting as RFC 4180 and polars: a double quote at
+/// the start of a field opens quoting, inside which separators and newlines separate
+/// nothing and `""` is a quote; elsewhere a quote is an ordinary character. Blank lines and
+/// lines starting with `#` are skipped, as the readers skip them. The field buffer is reused,
+/// so a long file costs no allocation per row.
+pub fn scan_csv(text: &str, sep: char, mut record: impl FnMut(usize, &[String]) -> bool) {
+    let mut fields: Vec<String> = Vec::new();
+    let mut n = 0usize; // fields of the current record in use
+    let mut line = 1usize;
+    let mut start_line = 1usize;
+    let mut quoted = false;
+    let mut at_field_start = true;
+    let mut at_record_start = true;
+    let mut chars = text.chars().peekable();
+    let new_field = |fields: &mut Vec<String>, n: &mut usize| {
+        if *n < fields.len() {
+            fields[*n].clear();
+        } else {
+            fields.push(String::new());
+        }
+        *n += 1;
+    };
+    while let Some(c) = chars.next() {
+        if at_record_start {
+            // Skip blank and comment lines between records.
+            if c == '\n' {
+                line += 1;
+                continue;
+            }
+            if c == '\r' && chars.peek() == Some(&'\n') {
+                continue;
+            }
+            if c == '#' {
+                for d in chars.by_ref() {
+                    if d == '\n' {
+                        line += 1;
+                        break;
+                    }
+                }
+                continue;
+            }
+            at_record_start = false;
+            start_line = line;
+            n = 0;
+            new_field(&mut fields, &mut n);
+            at_field_start = true;
+        }
+        if quoted {
+            match c {
+                '"' if chars.peek() == Some(&'"') => {
+                    chars.next();
+                    fields[n - 1].push('"');
+                }
+                '"' => quoted = false,
+                c => {
+                    if c == '\n' {
+                        line += 1;
+                    }
+                    fields[n - 1].push(c);
+                }
+            }
+            continue;
+        }
+        match c {
+            '"' if at_field_start => {
+                quoted = true;
+                at_field_start = false;
+            }
+            '\r' if chars.peek() == Some(&'\n') => {}
+            '\n' => {
+                line += 1;
+                at_record_start = true;
+                if !record(start_line, &fields[..n]) {
+                    return;
+                }
+            }
+            c if c == sep => {
+                new_field(&mut fields, &mut n);
+                at_field_start = true;
+            }
+            c => {
+                fields[n - 1].push(c);
+                at_field_start = false;
+            }
+        }
+    }
+    if !at_record_start {
+        record(start_line, &fields[..n]);
+    }
 }
 
 /// Reads a JSON artefact, checking its schema and version.
@@ -408,6 +498,31 @@ mod tests {
     struct Body {
         a: f64,
         names: Vec<String>,
+    }
+
+    #[test]
+    fn csv_records_follow_rfc4180_quoting() {
+        let mut got = Vec::new();
+        scan_csv(
+            "# c\na,\"b,c\",d\r\n\n1,\"x\ny\",\"q\"\"\"\n12\" rim,3\n#x\nlast",
+            ',',
+            |line, f| {
+                got.push((line, f.to_vec()));
+                true
+            },
+        );
+        let v = |x: &[&str]| x.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        assert_eq!(
+            got,
+            vec![
+                (2, v(&["a", "b,c", "d"])),
+                (4, v(&["1", "x\ny", "q\""])),
+                (6, v(&["12\" rim", "3"])),
+                (8, v(&["last"])),
+            ]
+        );
+        assert_eq!(split_csv_fields("a;\"b;c\"", ';'), v(&["a", "b;c"]));
+        assert_eq!(split_csv_fields("", ','), v(&[""]));
     }
 
     #[test]

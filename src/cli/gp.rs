@@ -368,6 +368,36 @@ const LEVELS: [(f64, f64); 11] = [
     (0.99, 2.575_829_303_548_901),
 ];
 
+/// Refuses a row of `data` (among `rows`) with a value so far out that it overflows when
+/// standardised: its prediction would be NaN, an empty cell or a NaN metric.
+fn check_predictable(
+    model: &GpModel,
+    data: &GpTable,
+    rows: &[usize],
+    path: &std::path::Path,
+) -> anyhow::Result<()> {
+    let names = model.names();
+    let mut z = vec![0.0; names.features.len()];
+    for &row in rows {
+        for (zd, c) in z.iter_mut().zip(&data.features) {
+            *zd = c[row];
+        }
+        if let Some(d) = model.unusable_feature(&z) {
+            let (mean, std) = model.feature_scaling();
+            anyhow::bail!(
+                "{}: row {row}: feature `{}` = {:e} is too far from the training data (mean \
+                 {:.4}, std {:.4}) to predict at: drop or repair the row",
+                path.display(),
+                names.features[d],
+                z[d],
+                mean[d],
+                std[d]
+            );
+        }
+    }
+    Ok(())
+}
+
 fn validate(a: ValidateArgs) -> anyhow::Result<Outcome> {
     super::check_outputs(&[&a.model, &a.data], &[super::Out::Dir(&a.out)])?;
     let (model, _) = GpModel::load_with_header(&a.model)
@@ -375,6 +405,7 @@ fn validate(a: ValidateArgs) -> anyhow::Result<Outcome> {
     let names = model.names();
     let all = read_table_for_model(&a.data, &names, true)?;
     let (rows, laps) = evaluation_rows(&a, &model, &all)?;
+    check_predictable(&model, &all, &rows, &a.data)?;
     let test = all.select(&rows);
     let pred = model.predict_table(&test.features);
     let n = test.n as f64;
@@ -573,26 +604,8 @@ fn predict(a: PredictArgs) -> anyhow::Result<Outcome> {
         .with_context(|| format!("reading {}", a.model.display()))?;
     let names = model.names();
     let data = read_table_for_model(&a.data, &names, false)?;
-    // A value so far out that it overflows when standardised would be written as an empty
-    // (NaN) cell; refuse it by row and column instead.
-    let mut z = vec![0.0; names.features.len()];
-    for row in 0..data.n {
-        for (zd, c) in z.iter_mut().zip(&data.features) {
-            *zd = c[row];
-        }
-        if let Some(d) = model.unusable_feature(&z) {
-            let (mean, std) = model.feature_scaling();
-            anyhow::bail!(
-                "{}: row {row}: feature `{}` = {:e} is too far from the training data (mean \
-                 {:.4}, std {:.4}) to predict at: drop or repair the row",
-                a.data.display(),
-                names.features[d],
-                z[d],
-                mean[d],
-                std[d]
-            );
-        }
-    }
+    let all_rows: Vec<usize> = (0..data.n).collect();
+    check_predictable(&model, &data, &all_rows, &a.data)?;
     let pred = model.predict_table(&data.features);
     let mut table = Table::new();
     for (name, col) in names.features.iter().zip(&data.features) {

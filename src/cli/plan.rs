@@ -203,10 +203,11 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
             "out": args.out.display().to_string(),
         }))?;
     } else {
-        // A curvature plan solves no NLP (status `NotSolved`); what converges or not is its
-        // Gauss-Newton sequence of QPs.
-        let how = match s.mode {
-            PlanMode::Curvature => format!(
+        // A plain curvature plan solves no NLP (status `NotSolved`); what converges or not
+        // is its Gauss-Newton sequence of QPs. (A drivable curvature plan is re-timed by the
+        // NLP and has an SQP status.)
+        let how = match s.status {
+            SolveStatus::NotSolved => format!(
                 "Gauss-Newton {} after {} QPs",
                 if s.converged {
                     "converged"
@@ -215,7 +216,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
                 },
                 s.iterations
             ),
-            PlanMode::Time => format!("{:?} after {} iterations", s.status, s.iterations),
+            status => format!("{status:?} after {} iterations", s.iterations),
         };
         eprintln!(
             "{} plan of {} ({} stages): lap {:.3} s, {how}, violation {:.1e}, {:.1} s -> {}",

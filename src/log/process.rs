@@ -137,20 +137,21 @@ impl ProcessConfig {
                 self.rate_hz
             )));
         }
-        if self.sg_window.is_multiple_of(2)
-            || self.sg_window < self.sg_order + 2
-            || self.sg_window > 1001
-        {
-            return Err(LogError::Config(format!(
-                "--sg-window {}: pass an odd window of sg-order + 2 = {} to 1001 samples",
-                self.sg_window,
-                self.sg_order + 2
-            )));
-        }
+        // The order first: the window's lower limit depends on it.
         if self.sg_order == 0 || self.sg_order > 6 {
             return Err(LogError::Config(format!(
                 "--sg-order {}: pass 1..=6",
                 self.sg_order
+            )));
+        }
+        // The smallest odd window above the order + 1 points a fit of that order needs.
+        let min_window = (self.sg_order + 2) | 1;
+        if self.sg_window.is_multiple_of(2) || self.sg_window < min_window || self.sg_window > 1001
+        {
+            return Err(LogError::Config(format!(
+                "--sg-window {}: pass an odd window of {min_window} to 1001 samples for \
+                 --sg-order {}",
+                self.sg_window, self.sg_order
             )));
         }
         Ok(())
@@ -1370,7 +1371,7 @@ pub(crate) mod tests {
 
     #[test]
     fn savitzky_golay_windows_outside_their_range_name_both_limits() {
-        for w in [4, 8, 1003] {
+        for w in [3, 4, 8, 1003] {
             let cfg = ProcessConfig {
                 sg_window: w,
                 ..ProcessConfig::default()
@@ -1386,5 +1387,19 @@ pub(crate) mod tests {
             ..ProcessConfig::default()
         };
         assert!(cfg.validate().is_ok());
+        // An even order: the lower limit named is odd, so it can be met.
+        let cfg = ProcessConfig {
+            sg_order: 4,
+            sg_window: 5,
+            ..ProcessConfig::default()
+        };
+        let m = cfg.validate().unwrap_err().to_string();
+        assert!(m.contains("7 to 1001") && m.contains("--sg-order 4"), "{m}");
+        let cfg = ProcessConfig {
+            sg_order: 2000,
+            ..ProcessConfig::default()
+        };
+        let m = cfg.validate().unwrap_err().to_string();
+        assert!(m.contains("--sg-order 2000: pass 1..=6"), "{m}");
     }
 }

@@ -257,15 +257,10 @@ pub fn read_csv_bytes(
     bytes: &[u8],
     map: Option<&ColumnMap>,
 ) -> Result<ReadOutcome, LogError> {
-    if let Some(message) = crate::artefact::utf8_problem(bytes) {
-        return Err(LogError::Decode {
-            path: path.to_path_buf(),
-            what: "the CSV text".into(),
-            message,
-        });
-    }
+    // A byte-order mark (spreadsheet exports) is not part of the first line or name.
+    let bytes = bytes.strip_prefix(b"\xef\xbb\xbf").unwrap_or(bytes);
     let (names, skip) = csv_header(path, bytes)?;
-    check_row_lengths(path, bytes, skip, names.len())?;
+    check_rows(path, bytes, skip, names.len())?;
     let opts = CsvReadOptions::default()
         .with_has_header(false)
         .with_skip_lines(skip)
@@ -352,26 +347,52 @@ fn csv_header(path: &Path, bytes: &[u8]) -> Result<(Vec<String>, usize), LogErro
     }
 }
 
-/// Refuses a data row with more or fewer fields than the header: the reader would pad it
-/// with nulls and the error would only come later, as NaN samples of some signal.
-fn check_row_lengths(path: &Path, bytes: &[u8], skip: usize, want: usize) -> Result<(), LogError> {
-    let text = std::str::from_utf8(bytes).expect("checked for UTF-8 by the caller");
-    for (i, line) in text.lines().enumerate().skip(skip) {
-        if line.trim().is_empty() || line.trim_start().starts_with('#') {
-            continue;
-        }
-        let fields = crate::artefact::split_csv_fields(line, ',').len();
-        if fields != want {
-            return Err(LogError::Decode {
-                path: path.to_path_buf(),
-                what: format!("line {}", i + 1),
-                message: format!(
-                    "{fields} fields where the header has {want}: fix or drop the row"
-                ),
-            });
+/// Checks the data rows (the lines after the `skip` header and comment lines): UTF-8 text
+/// (the header is read leniently: a Latin-1 unit in a column nobody uses is harmless), and
+/// as many fields as the header has. A ragged row would be padded with nulls and surface
+/// later as NaN samples of some signal; a truncated last line (a logger that was killed)
+/// is named as such.
+fn check_rows(path: &Path, bytes: &[u8], skip: usize, want: usize) -> Result<(), LogError> {
+    let decode = |what: String, message: String| LogError::Decode {
+        path: path.to_path_buf(),
+        what,
+        message,
+    };
+    let mut start = 0;
+    for _ in 0..skip {
+        match bytes[start..].iter().position(|&b| b == b'\n') {
+            Some(i) => start += i + 1,
+            None => return Ok(()),
         }
     }
-    Ok(())
+    let data = &bytes[start..];
+    if let Some(m) = crate::artefact::utf8_problem_at(data, skip + 1) {
+        return Err(decode("the CSV text".into(), m));
+    }
+    let text = std::str::from_utf8(data).expect("checked");
+    let last_line = skip + text.lines().count();
+    let mut bad = None;
+    crate::artefact::scan_csv(text, ',', |line, fields| {
+        if fields.len() != want {
+            bad = Some((skip + line, fields.len()));
+            return false;
+        }
+        true
+    });
+    match bad {
+        Some((line, n)) => Err(decode(
+            format!("line {line}"),
+            format!(
+                "{n} fields where the header has {want}: {}",
+                if line == last_line && n < want {
+                    "the last line is cut short (was the recording stopped mid-write?): drop it"
+                } else {
+                    "fix or drop the row"
+                }
+            ),
+        )),
+        None => Ok(()),
+    }
 }
 
 /// A column as f64 with nulls; `None` when missing.
@@ -761,11 +782,50 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(m.contains("line 4") && m.contains("11 fields"), "{m}");
-        // A comma inside quotes separates nothing.
+        let mid = CSV.replace("0.0,1,2,0.1,10,0,0,0.01,0.5,7", "0.0,1,2");
+        let m = read_csv_bytes(Path::new("r.csv"), mid.as_bytes(), None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("line 4") && m.contains("fix or drop the row"),
+            "{m}"
+        );
+        // A quoted number is one field.
+        let text = CSV.replace(",7\n", ",\"7\"\n");
+        let out = read_csv_bytes(Path::new("q.csv"), text.as_bytes(), None).unwrap();
+        assert_eq!(out.log.extra_columns[0].values, vec![7.0, 8.0]);
         let quoted = CSV.replace(",wheel\n", ",\"wheel, left\"\n");
         let out = read_csv_bytes(Path::new("q.csv"), quoted.as_bytes(), None).unwrap();
         assert_eq!(out.log.extra_columns[0].name, "wheel, left");
         assert_eq!(out.log.extra_columns[0].values, vec![7.0, 8.0]);
+    }
+
+    #[test]
+    fn non_utf8_data_is_located_but_a_latin1_header_is_read() {
+        let mut bytes = CSV.replace("wheel", "wheel_deg").into_bytes();
+        let i = bytes.windows(3).position(|w| w == b"deg").unwrap();
+        bytes.splice(i..i + 3, [0xb0]); // Latin-1 degree sign in an unused column's name
+        let out = read_csv_bytes(Path::new("l.csv"), &bytes, None).unwrap();
+        assert_eq!(out.log.state.len(), 2);
+        let n = bytes.len();
+        bytes[n - 2] = 0xe9; // in the last data row
+        let m = read_csv_bytes(Path::new("l.csv"), &bytes, None)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            m.contains("l.csv") && m.contains("not UTF-8") && m.contains("line 5, column"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn a_byte_order_mark_is_not_part_of_the_first_line() {
+        let with_bom = format!("\u{feff}{CSV}");
+        let out = read_csv_bytes(Path::new("b.csv"), with_bom.as_bytes(), None).unwrap();
+        assert_eq!(out.log.state.len(), 2);
+        let bare = format!("\u{feff}{}", CSV.split_once("}\n").unwrap().1);
+        let out = read_csv_bytes(Path::new("b.csv"), bare.as_bytes(), None).unwrap();
+        assert_eq!(out.log.state[1].x, 2.0);
     }
 
     #[test]

@@ -226,10 +226,12 @@ impl Table {
     }
 }
 
-/// Refuses a CSV that is not UTF-8 (saying where) or whose header names one column twice:
-/// polars would rename the second copy and every reader by name would silently take the
-/// first.
-fn check_csv_header(path: &Path, sep: char) -> Result<(), ReportError> {
+/// Reads a CSV file's text for polars: refuses text that is not UTF-8 (saying where) and a
+/// header that names one column twice (polars would rename the second copy and every reader
+/// by name would silently take the first); returns the text from the header on, without a
+/// byte-order mark or the comment and blank lines before it (polars takes a blank line
+/// there for an empty header).
+fn csv_text(path: &Path, sep: char) -> Result<String, ReportError> {
     let read = |message: String| ReportError::Read {
         path: path.to_path_buf(),
         message,
@@ -238,12 +240,23 @@ fn check_csv_header(path: &Path, sep: char) -> Result<(), ReportError> {
     if let Some(m) = crate::artefact::utf8_problem(&bytes) {
         return Err(read(m));
     }
-    let text = std::str::from_utf8(&bytes).expect("checked");
-    let Some(line) = text.lines().find(|l| !l.starts_with('#')) else {
-        return Ok(());
-    };
-    let names = crate::artefact::split_csv_fields(line.trim_end_matches('\r'), sep);
+    let mut text = String::from_utf8(bytes).expect("checked");
+    if text.starts_with('\u{feff}') {
+        text.drain(..'\u{feff}'.len_utf8());
+    }
+    // The header is the first record that is not blank or a `#` comment.
+    let mut names = Vec::new();
+    let mut header_line = 1;
+    crate::artefact::scan_csv(&text, sep, |line, fields| {
+        names = fields.to_vec();
+        header_line = line;
+        false
+    });
     for (j, name) in names.iter().enumerate() {
+        // Empty names (a spreadsheet's trailing empty columns) get generated names.
+        if name.is_empty() {
+            continue;
+        }
         if let Some(i) = names[..j].iter().position(|n| n == name) {
             return Err(read(format!(
                 "the header names column `{name}` twice (columns {} and {}): rename one, or drop \
@@ -253,7 +266,13 @@ fn check_csv_header(path: &Path, sep: char) -> Result<(), ReportError> {
             )));
         }
     }
-    Ok(())
+    let start: usize = text
+        .split_inclusive('\n')
+        .take(header_line - 1)
+        .map(str::len)
+        .sum();
+    text.drain(..start);
+    Ok(text)
 }
 
 /// Reads a CSV (`.csv`, `#` lines skipped) or Parquet (`.parquet`) file.
@@ -269,13 +288,13 @@ pub fn read_table(path: &Path) -> Result<DataFrame, ReportError> {
     match ext.as_str() {
         "csv" | "txt" | "tsv" => {
             let sep = if ext == "tsv" { b'\t' } else { b',' };
-            check_csv_header(path, sep as char)?;
+            let text = csv_text(path, sep as char)?;
             CsvReadOptions::default()
                 .with_has_header(true)
                 .with_infer_schema_length(Some(10_000))
                 .map_parse_options(|p| p.with_comment_prefix(Some("#")).with_separator(sep))
-                .try_into_reader_with_file_path(Some(path.to_path_buf()))
-                .and_then(|r| r.finish())
+                .into_reader_with_file_handle(std::io::Cursor::new(text.into_bytes()))
+                .finish()
                 .map_err(|e| read(format!("not a readable CSV table ({e})")))
         }
         "parquet" | "pq" => {
@@ -505,6 +524,20 @@ mod tests {
             e.contains("not UTF-8") && e.contains("line 2, column 3"),
             "{e}"
         );
+        // A byte-order mark, a blank line before the header and empty trailing names.
+        for text in [
+            "\u{feff}# c\n\nvy,steer,,\n1,2,,\n",
+            "# c\r\n\r\nvy,steer,,\r\n1,2,,\r\n",
+            "\nvy,steer,,\n1,2,,\n",
+        ] {
+            std::fs::write(&p, text).unwrap();
+            let df = read_table(&p).unwrap();
+            assert_eq!(df.shape(), (1, 4), "{text:?}");
+            assert_eq!(column_f64(&df, &p, "steer", "").unwrap(), vec![2.0]);
+        }
+        std::fs::write(&p, "\u{feff}\nvy,steer,vy\n1,2,3\n").unwrap();
+        let e = read_table(&p).unwrap_err().to_string();
+        assert!(e.contains("`vy` twice"), "{e}");
         // A separator inside quotes is part of the name, not a second column.
         std::fs::write(&p, "\"a,b\",a,b\n1,2,3\n").unwrap();
         assert_eq!(read_table(&p).unwrap().width(), 3);

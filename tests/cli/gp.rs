@@ -190,6 +190,17 @@ fn fit_validate_predict_on_csv_tables() {
         "{err}"
     );
     assert!(!d.join("far_p.csv").exists());
+    // `gp validate` on it: the same refusal, not NaN metrics.
+    let out = pitwall(
+        &d,
+        &[
+            "gp", "validate", "m.gp", "--data", "far.csv", "--out", "far_rep", "--json",
+        ],
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("row 3") && err.contains("`vy`"), "{err}");
+    assert!(!d.join("far_rep").exists());
 }
 
 #[test]
