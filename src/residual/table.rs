@@ -380,9 +380,10 @@ impl LapData {
     }
 
     /// Refuses a table whose rows are not in time order within their source file (sorted
-    /// backwards, or shuffled). A few backward steps are kept, as segment breaks (tables
-    /// appended to each other); more than 1 % of the steps means the rows were reordered, and
-    /// every derivative and shooting window over them would be garbage.
+    /// backwards, or shuffled). Tables appended to each other go backwards once per block,
+    /// and those steps are kept as segment breaks; time-ordered runs shorter than 10 rows on
+    /// average mean the rows were reordered, and every derivative and shooting window over
+    /// them would be garbage.
     fn check_time_order(&self) -> Result<(), ResidualError> {
         let mut steps = 0usize;
         let mut backward = 0usize;
@@ -398,7 +399,7 @@ impl LapData {
             }
         }
         match first {
-            Some(row) if backward * 100 > steps => Err(ResidualError::NotTimeOrdered {
+            Some(row) if steps + 1 < 10 * (backward + 1) => Err(ResidualError::NotTimeOrdered {
                 path: self.path.clone(),
                 backward,
                 steps,

@@ -289,4 +289,20 @@ fn rows_out_of_time_order_are_refused_but_appended_tables_are_kept() {
     let back = LapData::from_dataframe(&twice, Path::new("twice.parquet")).unwrap();
     assert_eq!(back.len(), 2 * d.len());
     assert_eq!(back.segment_ranges().len(), 2 * d.segment_ranges().len());
+    // Short blocks appended (runs of 40 rows): kept; runs of 5 rows: refused.
+    let block = d.to_dataframe().unwrap().slice(100, 40);
+    let three = block.vstack(&block).unwrap().vstack(&block).unwrap();
+    assert_eq!(
+        LapData::from_dataframe(&three, Path::new("b"))
+            .unwrap()
+            .len(),
+        120
+    );
+    // 20 blocks of 5 rows in reverse order: every junction goes back.
+    let mut shuffled = df.slice(195, 5);
+    for k in (0..19).rev() {
+        shuffled = shuffled.vstack(&df.slice(100 + 5 * k, 5)).unwrap();
+    }
+    let e = LapData::from_dataframe(&shuffled, Path::new("s")).unwrap_err();
+    assert!(matches!(e, ResidualError::NotTimeOrdered { .. }), "{e}");
 }
