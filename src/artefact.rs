@@ -273,8 +273,58 @@ where
     write(tmp.as_file_mut()).map_err(io)?;
     tmp.as_file_mut().flush().map_err(io)?;
     tmp.as_file().sync_all().map_err(io)?;
-    tmp.persist(path).map_err(|e| io(e.error))?;
+    let tmp = STAGED.with(|s| match s.borrow_mut().as_mut() {
+        Some(staged) => {
+            staged.push((tmp, path.to_path_buf()));
+            None
+        }
+        None => Some(tmp),
+    });
+    if let Some(tmp) = tmp {
+        tmp.persist(path).map_err(|e| io(e.error))?;
+    }
     Ok(())
+}
+
+thread_local! {
+    /// Files written by [`write_atomic`] inside [`write_together`] on this thread, waiting to
+    /// be renamed onto their paths.
+    static STAGED: std::cell::RefCell<Option<Vec<(tempfile::NamedTempFile, PathBuf)>>> =
+        const { std::cell::RefCell::new(None) };
+}
+
+/// Ends a [`write_together`] scope even if its closure panics, deleting what it staged.
+struct StageGuard;
+
+impl Drop for StageGuard {
+    fn drop(&mut self) {
+        STAGED.with(|s| s.borrow_mut().take());
+    }
+}
+
+/// Runs `f` with every [`write_atomic`] it makes on this thread staged: each file is written
+/// and synced to its temporary file as usual, but renamed onto its path only once `f` has
+/// succeeded, all together. If `f` fails (or panics) none of them appears. For commands whose
+/// outputs belong together (a table and its summary): a failure writing the second must not
+/// leave the first beside an old second. The renames themselves run one after the other; on
+/// one file system they do not fail for lack of space. Nested calls join the outer one.
+pub fn write_together<R, E: From<ArtefactError>>(f: impl FnOnce() -> Result<R, E>) -> Result<R, E> {
+    if STAGED.with(|s| s.borrow().is_some()) {
+        return f();
+    }
+    STAGED.with(|s| *s.borrow_mut() = Some(Vec::new()));
+    let guard = StageGuard;
+    let r = f();
+    let staged = STAGED.with(|s| s.borrow_mut().take()).unwrap_or_default();
+    drop(guard);
+    let r = r?;
+    for (tmp, path) in staged {
+        tmp.persist(&path).map_err(|e| ArtefactError::Io {
+            path: path.clone(),
+            source: e.error,
+        })?;
+    }
+    Ok(r)
 }
 
 /// Writes bytes atomically (see [`write_atomic`]).
@@ -586,6 +636,51 @@ mod tests {
         assert!(r.is_err());
         assert!(!p.exists());
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn files_written_together_appear_together_or_not_at_all() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("table.bin"), dir.path().join("summary.bin"));
+        std::fs::write(&b, b"old").unwrap();
+        // The second write fails: the first is not renamed into place and the old second
+        // stays as it was.
+        let r: Result<(), ArtefactError> = write_together(|| {
+            write_bytes_atomic(&a, b"new table")?;
+            assert!(!a.exists(), "staged, not yet renamed");
+            write_atomic(&b, |_| Err(std::io::Error::other("disk full")))
+        });
+        assert!(r.is_err());
+        assert!(!a.exists());
+        assert_eq!(std::fs::read(&b).unwrap(), b"old");
+        assert_eq!(
+            std::fs::read_dir(dir.path()).unwrap().count(),
+            1,
+            "no temporary left"
+        );
+        // A failure after both writes (the closure's own error) also discards both.
+        let r: Result<(), ArtefactError> = write_together(|| {
+            write_bytes_atomic(&a, b"new table")?;
+            write_bytes_atomic(&b, b"new summary")?;
+            Err(ArtefactError::Io {
+                path: a.clone(),
+                source: std::io::Error::other("later step failed"),
+            })
+        });
+        assert!(r.is_err() && !a.exists());
+        assert_eq!(std::fs::read(&b).unwrap(), b"old");
+        // Success: both, and outside the scope writes are immediate again.
+        write_together(|| -> Result<(), ArtefactError> {
+            write_bytes_atomic(&a, b"new table")?;
+            write_bytes_atomic(&b, b"new summary")
+        })
+        .unwrap();
+        assert_eq!(std::fs::read(&a).unwrap(), b"new table");
+        assert_eq!(std::fs::read(&b).unwrap(), b"new summary");
+        let c = dir.path().join("c.bin");
+        write_bytes_atomic(&c, b"now").unwrap();
+        assert!(c.exists());
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 3);
     }
 
     #[test]

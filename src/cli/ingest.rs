@@ -119,9 +119,12 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         .with_config(&cfg);
     let mut summary_header = header.clone();
     summary_header.schema = table::SUMMARY_SCHEMA.into();
-    // Both files are complete or absent: each is written to a temporary file and renamed.
-    all.table.write_parquet(&args.out, &header)?;
-    table::write_summary(&summary_path, &all.summary, &summary_header)?;
+    // Both files appear together or not at all.
+    pitwall::artefact::write_together(|| -> anyhow::Result<()> {
+        all.table.write_parquet(&args.out, &header)?;
+        table::write_summary(&summary_path, &all.summary, &summary_header)?;
+        Ok(())
+    })?;
 
     let complete: Vec<&log::LapSummary> = all.summary.iter().filter(|l| l.lap_complete).collect();
     let lap_times: Vec<f64> = complete.iter().map(|l| l.lap_time_s).collect();

@@ -90,17 +90,20 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     let sum_path = summary_path(&args.out);
     let mut sum_header = header.clone();
     sum_header.schema = "pitwall.residuals.summary".into();
-    // Both files are complete or absent (temporary file + rename each).
-    rio::write_residual_table(&args.out, &out.set, &header)?;
-    pitwall::artefact::write_bytes_atomic(
-        &sum_path,
-        format!(
-            "{}{}",
-            sum_header.to_comment_block(),
-            summary::to_csv(&rows)
-        )
-        .as_bytes(),
-    )?;
+    // Both files appear together or not at all.
+    pitwall::artefact::write_together(|| -> anyhow::Result<()> {
+        rio::write_residual_table(&args.out, &out.set, &header)?;
+        pitwall::artefact::write_bytes_atomic(
+            &sum_path,
+            format!(
+                "{}{}",
+                sum_header.to_comment_block(),
+                summary::to_csv(&rows)
+            )
+            .as_bytes(),
+        )?;
+        Ok(())
+    })?;
     pb.inc(1);
     pb.finish_and_clear();
 
