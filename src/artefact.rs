@@ -362,6 +362,12 @@ pub fn write_json<T: Serialize>(
     write_bytes_atomic(path, format!("{text}\n").as_bytes())
 }
 
+/// `bytes` without a leading UTF-8 byte-order mark (spreadsheet exports write one; it is not
+/// part of the first line or name).
+pub fn strip_bom(bytes: &[u8]) -> &[u8] {
+    bytes.strip_prefix(b"\xef\xbb\xbf").unwrap_or(bytes)
+}
+
 /// Where `bytes` stop being UTF-8, as a message with the fix: a file saved in another
 /// encoding (Latin-1, UTF-16 from a spreadsheet) otherwise gets only "invalid utf-8".
 /// `None` when they are UTF-8.

@@ -257,8 +257,7 @@ pub fn read_csv_bytes(
     bytes: &[u8],
     map: Option<&ColumnMap>,
 ) -> Result<ReadOutcome, LogError> {
-    // A byte-order mark (spreadsheet exports) is not part of the first line or name.
-    let bytes = bytes.strip_prefix(b"\xef\xbb\xbf").unwrap_or(bytes);
+    let bytes = crate::artefact::strip_bom(bytes);
     let (names, skip) = csv_header(path, bytes)?;
     check_rows(path, bytes, skip, names.len())?;
     let opts = CsvReadOptions::default()
@@ -370,7 +369,6 @@ fn check_rows(path: &Path, bytes: &[u8], skip: usize, want: usize) -> Result<(),
         return Err(decode("the CSV text".into(), m));
     }
     let text = std::str::from_utf8(data).expect("checked");
-    let last_line = skip + text.lines().count();
     let mut bad = None;
     crate::artefact::scan_csv(text, ',', |line, fields| {
         if fields.len() != want {
@@ -384,7 +382,8 @@ fn check_rows(path: &Path, bytes: &[u8], skip: usize, want: usize) -> Result<(),
             format!("line {line}"),
             format!(
                 "{n} fields where the header has {want}: {}",
-                if line == last_line && n < want {
+                // Counted only on this error path: a second pass over a good file is waste.
+                if line == skip + text.lines().count() && n < want {
                     "the last line is cut short (was the recording stopped mid-write?): drop it"
                 } else {
                     "fix or drop the row"

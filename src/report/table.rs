@@ -240,10 +240,9 @@ fn csv_text(path: &Path, sep: char) -> Result<String, ReportError> {
     if let Some(m) = crate::artefact::utf8_problem(&bytes) {
         return Err(read(m));
     }
-    let mut text = String::from_utf8(bytes).expect("checked");
-    if text.starts_with('\u{feff}') {
-        text.drain(..'\u{feff}'.len_utf8());
-    }
+    let mut text = std::str::from_utf8(crate::artefact::strip_bom(&bytes))
+        .expect("checked")
+        .to_owned();
     // The header is the first record that is not blank or a `#` comment.
     let mut names = Vec::new();
     let mut header_line = 1;
