@@ -102,6 +102,8 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     if spec.is_file() {
         inputs.push(spec);
     }
+    let ins: Vec<&std::path::Path> = inputs.iter().map(PathBuf::as_path).collect();
+    super::check_outputs(&ins, &[super::Out::Dir(&args.out)])?;
     let exp = Experiment {
         track: &track,
         vehicle: &vehicle,

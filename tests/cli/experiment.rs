@@ -151,4 +151,23 @@ fn bad_arguments_name_the_setting_and_write_nothing() {
     assert_eq!(o.status.code(), Some(2), "{}", show(&o));
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/track.csv"));
     assert!(!out.exists(), "nothing is written on bad input");
+    // An --out that is a file (here the track itself) is named before any work starts.
+    let track = write_oval(dir.path());
+    let before = std::fs::read(&track).unwrap();
+    let o = pitwall(&[
+        "experiment",
+        "--track",
+        track.to_str().unwrap(),
+        "--out",
+        track.to_str().unwrap(),
+    ]);
+    assert_eq!(o.status.code(), Some(2), "{}", show(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("also an input"));
+    let plain = dir.path().join("plain.txt");
+    std::fs::write(&plain, "notes").unwrap();
+    let o = pitwall(&["experiment", "--out", plain.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", show(&o));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is a file"));
+    assert_eq!(std::fs::read(&track).unwrap(), before);
+    assert_eq!(std::fs::read(&plain).unwrap(), b"notes");
 }
