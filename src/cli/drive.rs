@@ -34,7 +34,7 @@ pub struct Args {
     /// Effects of the plant: `default` (the real car, data/effects/default.toml), `none` (the
     /// nominal model's assumptions), a comma-separated list (`none,aero_downforce`,
     /// `steering_lag:tau_steer=0.08,delay=0.02`, `-sensor_noise`), or a TOML file.
-    #[arg(long, default_value = "default")]
+    #[arg(long, default_value = "default", allow_hyphen_values = true)]
     pub effects: String,
     /// Laps to drive (lap 1 is a flying lap: the car starts on the plan at s = 0).
     #[arg(long, default_value_t = 1)]
@@ -67,7 +67,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1.0)]
     pub friction_circle: f64,
     /// Drop the MPC's combined-acceleration bound (only the vehicle file's `a_x` limits).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "friction_circle")]
     pub no_friction_circle: bool,
     /// Leave out the /pitwall/truth channel (tracking errors then use the measurements).
     #[arg(long)]

@@ -25,7 +25,7 @@ pub struct Args {
     pub vehicle: Option<PathBuf>,
     /// Effects of the plant: `default` (data/effects/default.toml), `none`, a list or a TOML
     /// file (as `pitwall sim --effects`).
-    #[arg(long, default_value = "default")]
+    #[arg(long, default_value = "default", allow_hyphen_values = true)]
     pub effects: String,
     /// Preset of methods, iterations and trials: `paper` (4 methods x 10 iterations x 3
     /// trials) or `quick` (Non-GPR and Double-GPR, 3 iterations, 1 trial). Flags below

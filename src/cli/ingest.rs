@@ -61,7 +61,10 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         ins.extend(args.columns.as_deref());
         super::check_outputs(
             &ins,
-            &[super::Out::File(&args.out), super::Out::File(&summary_path)],
+            &[
+                super::Out::Parquet(&args.out),
+                super::Out::File(&summary_path),
+            ],
         )?;
     }
     let track = Track::load_or_default(args.track.as_deref()).context("loading the track")?;

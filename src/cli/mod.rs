@@ -73,12 +73,16 @@ pub enum Out<'a> {
     File(&'a Path),
     /// A folder the command fills.
     Dir(&'a Path),
+    /// A file written as Parquet, so it must be named `.parquet` (the next stage picks the
+    /// reader by the extension).
+    Parquet(&'a Path),
 }
 
 /// Checks every output of a command before it does any work: an output that is one of the
-/// command's inputs (it would replace the data it was made from), a file where a folder is
-/// needed or a folder where a file is needed fails here, so a failure never leaves the
-/// outputs written before it behind.
+/// command's inputs (it would replace the data it was made from), a Parquet output not named
+/// `.parquet`, an output inside a file, a file where a folder is needed or a folder where a
+/// file is needed fails here, so a failure never leaves the outputs written before it
+/// behind.
 pub fn check_outputs(inputs: &[&Path], outputs: &[Out<'_>]) -> anyhow::Result<()> {
     let same = |a: &Path, b: &Path| match (std::fs::canonicalize(a), std::fs::canonicalize(b)) {
         (Ok(a), Ok(b)) => a == b,
@@ -88,6 +92,7 @@ pub fn check_outputs(inputs: &[&Path], outputs: &[Out<'_>]) -> anyhow::Result<()
         let (path, want_dir) = match *o {
             Out::File(p) => (p, false),
             Out::Dir(p) => (p, true),
+            Out::Parquet(p) => (p, false),
         };
         if let Some(input) = inputs.iter().find(|i| same(i, path)) {
             anyhow::bail!(
@@ -95,6 +100,31 @@ pub fn check_outputs(inputs: &[&Path], outputs: &[Out<'_>]) -> anyhow::Result<()
                  made from: pass another output path",
                 path.display(),
                 input.display()
+            );
+        }
+        if matches!(o, Out::Parquet(_))
+            && !path
+                .extension()
+                .is_some_and(|e| e.eq_ignore_ascii_case("parquet"))
+        {
+            anyhow::bail!(
+                "{}: this output is written as Parquet, and the stages after this one choose \
+                 their reader by the extension: name it .parquet (`pitwall query` turns a \
+                 table into CSV)",
+                path.display()
+            );
+        }
+        // A folder on the way that is a file fails at the first write, after the work.
+        if let Some(blocker) = path
+            .ancestors()
+            .skip(1)
+            .find(|a| !a.as_os_str().is_empty() && a.is_file())
+        {
+            anyhow::bail!(
+                "{}: {} is a file, so this output cannot be written inside it: pass an output \
+                 path in a folder",
+                path.display(),
+                blocker.display()
             );
         }
         match std::fs::metadata(path) {

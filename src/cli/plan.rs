@@ -47,7 +47,7 @@ pub struct Args {
     #[arg(long, default_value_t = 1.0)]
     pub friction_circle: f64,
     /// Drop the combined-acceleration circle (the nominal model alone limits the plan).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "friction_circle")]
     pub no_friction_circle: bool,
     /// Curvature mode: re-time the line under the planning model's dynamics (the time-optimal
     /// NLP with the line held to +-1 cm), so that the lap time is one the model can drive;
@@ -77,7 +77,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
         .flatten()
         .map(|p| p.as_path())
         .collect();
-    super::check_outputs(&ins, &[super::Out::File(&args.out)])?;
+    super::check_outputs(&ins, &[super::Out::Parquet(&args.out)])?;
     if args.mode == PlanMode::Curvature {
         if args.gp.is_some() {
             bail!("--gp compensates the time-optimal planner's model: use it with --mode time");
@@ -157,7 +157,11 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
             );
             bar.finish_and_clear();
             r.map_err(|e| match (&e, &args.warm) {
-                (plan::PlanError::WarmTrackMismatch { .. }, Some(p)) => {
+                (
+                    plan::PlanError::WarmTrackMismatch { .. }
+                    | plan::PlanError::WarmOtherLayout { .. },
+                    Some(p),
+                ) => {
                     anyhow::anyhow!("{}: {e}", p.display())
                 }
                 _ => anyhow::Error::from(e),

@@ -58,7 +58,7 @@ pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
     super::check_outputs(
         &ins,
         &[
-            super::Out::File(&args.out),
+            super::Out::Parquet(&args.out),
             super::Out::File(&summary_path(&args.out)),
         ],
     )?;

@@ -21,9 +21,11 @@ pub struct Args {
     /// Effects of the plant: `default` (the real car, data/effects/default.toml), `none` (the
     /// nominal model's assumptions), a comma-separated list (`none,aero_downforce`,
     /// `steering_lag:tau_steer=0.08,delay=0.02`, `-sensor_noise`), or a TOML file.
-    #[arg(long, default_value = "default")]
+    #[arg(long, default_value = "default", allow_hyphen_values = true)]
     pub effects: String,
-    /// Laps to drive.
+    /// Laps to drive (1 to 500). The log ends at the last crossing of the line, before
+    /// the sample that would close the last lap, so `ingest` counts that lap as partial:
+    /// drive one lap more than you need complete.
     #[arg(long, default_value_t = 1)]
     pub laps: u32,
     /// Seed of the sensor noise and the control latency.

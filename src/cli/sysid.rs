@@ -148,10 +148,10 @@ fn write_figures(
 
 /// Runs `pitwall sysid`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
-    if !(args.shooting_horizon >= 0.0 && args.shooting_horizon.is_finite()) {
+    if !(0.0..=10.0).contains(&args.shooting_horizon) {
         anyhow::bail!(
-            "--shooting-horizon {}: pass a horizon in seconds of at least 0 (0 skips the \
-             simulation-error refinement)",
+            "--shooting-horizon {}: pass a horizon of 0 to 10 s (0 skips the simulation-error \
+             refinement; open-loop runs of more than a few seconds drift off any real car)",
             args.shooting_horizon
         );
     }

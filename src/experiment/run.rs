@@ -207,11 +207,13 @@ impl Experiment<'_> {
                 ),
             ] {
                 if a != b {
+                    let (key, va, vb) = first_difference(&a, &b, what);
                     return Err(ExperimentError::OutputFolder {
                         path,
                         message: format!(
-                            "--resume: the folder's experiment has another {what} ({a} here, {b} \
-                             now); resume with the same inputs and settings, or choose another --out"
+                            "--resume: the folder's experiment has another {what}: `{key}` is \
+                             {va} there and {vb} now; resume with the same inputs and settings, \
+                             or choose another --out"
                         ),
                     });
                 }
@@ -866,4 +868,42 @@ fn model_error(rows: &LapRows, kind: GpKind, gp: Option<&GpModel>) -> Option<Mod
         dvy: out(0),
         dyaw_rate: out(1),
     })
+}
+
+/// The first place (a dotted key path under `root`) where two JSON values differ, with the
+/// two values there (`absent` where one side lacks the key).
+fn first_difference(
+    a: &serde_json::Value,
+    b: &serde_json::Value,
+    root: &str,
+) -> (String, String, String) {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let mut keys: Vec<&String> = x.keys().chain(y.keys()).collect();
+            keys.sort();
+            keys.dedup();
+            for k in keys {
+                let key = format!("{root}.{k}");
+                match (x.get(k), y.get(k)) {
+                    (Some(p), Some(q)) if p == q => {}
+                    (Some(p), Some(q)) => return first_difference(p, q, &key),
+                    (p, q) => {
+                        let show = |v: Option<&Value>| v.map_or("absent".into(), |v| v.to_string());
+                        return (key, show(p), show(q));
+                    }
+                }
+            }
+            (root.to_string(), a.to_string(), b.to_string())
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+            for (i, (p, q)) in x.iter().zip(y).enumerate() {
+                if p != q {
+                    return first_difference(p, q, &format!("{root}[{i}]"));
+                }
+            }
+            (root.to_string(), a.to_string(), b.to_string())
+        }
+        _ => (root.to_string(), a.to_string(), b.to_string()),
+    }
 }

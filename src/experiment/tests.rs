@@ -317,9 +317,16 @@ fn resume_gives_the_same_result_as_an_uninterrupted_run() {
     };
     let e = exp.run(false, &mut |_| {}).unwrap_err().to_string();
     assert!(e.contains("--resume"), "{e}");
+    let seed = exp.config.seed;
     exp.config.seed = 8;
     let e = exp.run(true, &mut |_| {}).unwrap_err().to_string();
-    assert!(e.contains("settings"), "{e}");
+    // The message names the one setting that differs, not the whole settings.
+    assert!(
+        e.contains(&format!("`settings.seed` is {seed} there and 8 now")),
+        "{e}"
+    );
+    assert!(e.len() < 400, "{e}");
+    exp.config.seed = seed;
     assert!(store::read_manifest(&s.manifest()).is_ok());
     // A resume of a folder that holds no experiment is refused before anything runs.
     let empty = tempfile::tempdir().unwrap();

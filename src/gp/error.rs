@@ -52,6 +52,25 @@ pub enum GpError {
         /// The value found there.
         value: f64,
     },
+    /// CG failed and the exact solve does not fit in memory.
+    #[error(
+        "output `{output}`: CG did not converge (relative residual {relative_residual:.2e} after \
+         {iterations} iterations) and the dense factor of {n} points does not fit in \
+         max_dense_gib = {limit_gib} GiB for an exact solve: raise cg_max_iters or \
+         max_dense_gib, or tune the hyperparameters on more points (--max-hyper)"
+    )]
+    CgFailed {
+        /// The output.
+        output: String,
+        /// Training points.
+        n: usize,
+        /// CG iterations run.
+        iterations: usize,
+        /// Its final relative residual.
+        relative_residual: f64,
+        /// The dense-memory limit (GiB).
+        limit_gib: f64,
+    },
     /// A feature (or output) has zero spread, so it cannot be standardised.
     #[error(
         "{context}: column `{column}` is constant ({value}): drop it from the feature or output list"

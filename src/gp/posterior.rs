@@ -149,6 +149,12 @@ pub(crate) fn half_log_det(l: &[f64], n: usize) -> f64 {
     (0..n).map(|i| l[i * n + i].ln()).sum()
 }
 
+/// CG that stops this many times above its tolerance is redone by Cholesky when the dense
+/// factor fits in memory.
+const CG_FALLBACK_FACTOR: f64 = 100.0;
+/// A relative residual above this leaves a posterior mean with no accuracy at all.
+const CG_USELESS_REL: f64 = 0.1;
+
 /// The solver `auto` resolves to for `n` points.
 pub(crate) fn resolve_solver(config: &GpConfig, n: usize) -> Solver {
     match config.solver {
@@ -229,14 +235,47 @@ pub(crate) fn condition(
                 config.cg_tol_rel,
                 config.cg_max_iters,
             );
-            if !out.report.converged {
+            let fits_dense = dense_bytes(n) <= config.max_dense_gib * (1u64 << 30) as f64;
+            let far = out.report.relative_residual > CG_FALLBACK_FACTOR * config.cg_tol_rel;
+            if !out.report.converged && far && fits_dense {
+                // CG failed (an ill-conditioned Gram: tiny noise, hyperparameters tuned on a
+                // few points): the exact solve costs more but gives the posterior the model
+                // claims to be.
+                drop(stored);
                 warnings.push(format!(
-                    "output `{name}`: CG stopped after {} iterations at relative residual {:.2e} (tolerance {:.0e}); \
-                     the posterior mean is approximate: raise `cg_max_iters` or the low-rank rank",
+                    "output `{name}`: CG stopped after {} iterations at relative residual {:.2e} \
+                     (tolerance {:.0e}); solved by Cholesky instead",
                     out.report.iterations, out.report.relative_residual, config.cg_tol_rel
                 ));
+                let (l, jitter) = cholesky_with_jitter(&xs, sf2, sn2, &config.jitter, par, name)?;
+                let mut alpha = y.to_vec();
+                solve_llt_in_place(&l, n, &mut alpha, par);
+                (
+                    alpha,
+                    jitter,
+                    config.keep_dense_factor.then_some(l),
+                    Some(out.report),
+                )
+            } else {
+                if !out.report.converged && out.report.relative_residual > CG_USELESS_REL {
+                    return Err(GpError::CgFailed {
+                        output: name.to_string(),
+                        n,
+                        iterations: out.report.iterations,
+                        relative_residual: out.report.relative_residual,
+                        limit_gib: config.max_dense_gib,
+                    });
+                }
+                if !out.report.converged {
+                    warnings.push(format!(
+                        "output `{name}`: CG stopped after {} iterations at relative residual \
+                         {:.2e} (tolerance {:.0e}); the posterior mean is approximate: raise \
+                         `cg_max_iters` or the low-rank rank",
+                        out.report.iterations, out.report.relative_residual, config.cg_tol_rel
+                    ));
+                }
+                (out.x, jitter, None, Some(out.report))
             }
-            (out.x, jitter, None, Some(out.report))
         }
     };
     if jitter > 0.0 {
@@ -296,6 +335,67 @@ mod tests {
             }
             // cond(K) <= 1 + n sf2 / sn2 ~ 1.6e4; times eps and |a| ~ 1e2 gives ~1e-9.
             assert!((s - y[i]).abs() < 1e-8, "row {i}: {s} vs {}", y[i]);
+        }
+    }
+
+    #[test]
+    fn cg_that_fails_is_redone_by_cholesky_or_refused() {
+        // Smooth 1-D data, long length scale and almost no noise: the Gram matrix is
+        // ill-conditioned and CG without a useful preconditioner stalls in 3 iterations.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let n = 300;
+        let x = Points::new(vec![(0..n).map(|_| rng.random_range(-2.0..2.0)).collect()]);
+        let y: Vec<f64> = x.cols[0].iter().map(|v| (1.3 * v).sin()).collect();
+        let hyper = Hyperparameters {
+            length_scales: vec![1.5],
+            signal_std: 1.0,
+            noise_std: 1e-3,
+        };
+        let pool: Vec<usize> = (0..n).collect();
+        let cfg = GpConfig {
+            solver: Solver::Cg,
+            cg_max_iters: 3,
+            lowrank_max_rank: 1,
+            ..GpConfig::default()
+        };
+        let exact = condition(
+            &x,
+            &y,
+            &hyper,
+            &GpConfig {
+                solver: Solver::Cholesky,
+                ..GpConfig::default()
+            },
+            &pool,
+            None,
+            "dvy",
+        )
+        .unwrap();
+        let post = condition(&x, &y, &hyper, &cfg, &pool, None, "dvy").unwrap();
+        assert!(
+            post.warnings
+                .iter()
+                .any(|w| w.contains("solved by Cholesky instead")),
+            "{:?}",
+            post.warnings
+        );
+        assert_eq!(post.alpha, exact.alpha);
+        // Without the memory for the exact solve, a useless CG result is refused.
+        let tiny = GpConfig {
+            max_dense_gib: 1e-9,
+            ..cfg
+        };
+        match condition(&x, &y, &hyper, &tiny, &pool, None, "dvy") {
+            Err(GpError::CgFailed {
+                output,
+                relative_residual,
+                ..
+            }) => {
+                assert_eq!(output, "dvy");
+                assert!(relative_residual > CG_USELESS_REL);
+            }
+            Err(e) => panic!("{e}"),
+            Ok(p) => panic!("accepted with warnings {:?}", p.warnings),
         }
     }
 

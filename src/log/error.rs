@@ -188,6 +188,14 @@ pub enum LogError {
         /// Longest stretch above 1.2 rad (s).
         longest_s: f64,
     },
+    /// Units that contradict each other (a time base in ms or ns, a yaw rate in deg/s).
+    #[error("{path}: {message}")]
+    Units {
+        /// The file.
+        path: PathBuf,
+        /// What disagrees, the likely unit and the fix.
+        message: String,
+    },
     /// The log never goes round the track.
     #[error(
         "{path}: no complete lap: the car covered {covered_m:.0} m of progress along the \

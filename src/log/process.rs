@@ -1,7 +1,8 @@
 //! Ingest processing: raw log -> lap table, one function per step, run in this order by
 //! [`process_log`]:
 //!
-//! 0. [`check_steer_units`], [`despike_heading`]: refuse degrees, repair single-sample
+//! 0. [`check_steer_units`], [`check_units`], [`despike_heading`]: refuse degrees and a
+//!    time base or speed the positions contradict, repair single-sample
 //!    heading spikes (and report heading steps the yaw rate does not explain);
 //! 1. [`align_control`]: control onto state time stamps by zero-order hold
 //!    `u(t_k) = u_j`, `j = max{ j : t_j^u <= t_k }`;
@@ -201,6 +202,142 @@ pub fn check_steer_units(
         });
     }
     Ok(())
+}
+
+/// Below this many metres (or radians) of motion the unit checks cannot judge a log.
+const UNIT_CHECK_MIN_M: f64 = 50.0;
+const UNIT_CHECK_MIN_RAD: f64 = 3.0;
+
+/// The unit a ratio of about `10^(3k)` between a time-integrated signal and its measured
+/// change points to (`t` in ms, us or ns), if it is that close to a power of 1000.
+fn power_of_thousand(ratio: f64) -> Option<&'static str> {
+    let k = ratio.log10() / 3.0;
+    let r = k.round();
+    if (k - r).abs() > 0.15 {
+        return None;
+    }
+    match r as i64 {
+        1 => Some("ms"),
+        2 => Some("us"),
+        3 => Some("ns"),
+        _ => None,
+    }
+}
+
+/// A ratio for a message: plain near 1, in e-notation far from it.
+fn show_ratio(r: f64) -> String {
+    if (0.01..100.0).contains(&r) {
+        format!("{r:.3}")
+    } else {
+        format!("{r:.3e}")
+    }
+}
+
+/// Checks the units of `t`, the speeds and the yaw rate against the positions and the
+/// heading they must integrate to: `sum |v| dt` against the distance `x, y` advance, and
+/// `sum yaw_rate dt` against the heading change, over chunks of 0.5 s. A time base in ms or
+/// ns makes both integrals 10^3 or 10^9 too large (a nanosecond clock would ask the resampler
+/// for ~10^11 rows), a speed in km/h or mph 3.6 or 2.24 times, a yaw rate in deg/s 57.3
+/// times (a heading in degrees: 1/57.3). The speed ratio must lie in [0.5, 2] and the yaw
+/// one in [0.2, 5] (heading noise makes it less exact); a speed ratio outside [0.8, 1.25]
+/// is a warning. Only samples in motion (|v| >= 2 m/s) count; steps over 10 times the
+/// median are gaps.
+pub fn check_units(path: &Path, state: &[StateSample]) -> Result<Vec<String>, LogError> {
+    let mut warnings = Vec::new();
+    if state.len() < 3 {
+        return Ok(warnings);
+    }
+    let mut dts: Vec<f64> = state.windows(2).map(|w| w[1].t - w[0].t).collect();
+    dts.sort_by(f64::total_cmp);
+    let max_dt = 10.0 * dts[dts.len() / 2];
+    // Sums over chunks of at least 0.5 s, so that sensor noise (which adds to every
+    // sample-to-sample step at a high rate) cancels within a chunk: a chunk's displacement
+    // against its integrated speed, its heading change against its integrated yaw rate.
+    let (mut moved_m, mut speed_m, mut turned_rad, mut rate_rad) = (0.0, 0.0, 0.0, 0.0);
+    let mut start = &state[0];
+    let (mut c_speed, mut c_dpsi, mut c_rate) = (0.0, 0.0, 0.0);
+    for w in state.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        let dt = b.t - a.t;
+        let (va, vb) = (a.vx.hypot(a.vy), b.vx.hypot(b.vy));
+        let usable = dt <= max_dt && va.min(vb) >= 2.0;
+        if usable {
+            c_speed += 0.5 * (va + vb) * dt;
+            // A heading step above 1 rad per sample is a wrap or a spike, not motion.
+            let dpsi = wrap_pi(b.psi - a.psi);
+            if dpsi.abs() < 1.0 {
+                c_dpsi += dpsi;
+                c_rate += 0.5 * (a.yaw_rate + b.yaw_rate) * dt;
+            }
+        }
+        if !usable || b.t - start.t >= 0.5 {
+            let end = if usable { b } else { a };
+            moved_m += (end.x - start.x).hypot(end.y - start.y);
+            speed_m += c_speed;
+            turned_rad += c_dpsi.abs();
+            rate_rad += c_rate.abs();
+            (c_speed, c_dpsi, c_rate) = (0.0, 0.0, 0.0);
+            start = b;
+        }
+    }
+    let name = path.display();
+    if moved_m > UNIT_CHECK_MIN_M || speed_m > UNIT_CHECK_MIN_M {
+        let ratio = speed_m / moved_m.max(1e-9);
+        if !(0.5..=2.0).contains(&ratio) {
+            let near = |x: f64| (ratio / x - 1.0).abs() < 0.1;
+            let fix = match power_of_thousand(ratio) {
+                _ if near(3.6) || near(2.237) => format!(
+                    "vx/vy look like {}: give a column map (--columns map.toml) with `unit = \
+                     \"{}\"` for them",
+                    if near(3.6) { "km/h" } else { "mph" },
+                    if near(3.6) { "km/h" } else { "mph" }
+                ),
+                Some(u) => format!(
+                    "t looks like it is in {u}: give a column map (--columns map.toml) with \
+                     `t = {{ column = \"<name>\", unit = \"{u}\" }}`"
+                ),
+                None => "check that t is in s, x/y in m and vx/vy in m/s (a column map \
+                         converts units: see data/columns/README.md)"
+                    .to_string(),
+            };
+            return Err(LogError::Units {
+                path: path.to_path_buf(),
+                message: format!(
+                    "the speed (vx, vy) integrated over t gives {speed_m:.4e} m while the \
+                     positions x/y advance {moved_m:.4e} m ({} times as far): {fix}",
+                    show_ratio(ratio)
+                ),
+            });
+        }
+        if !(0.8..=1.25).contains(&ratio) {
+            warnings.push(format!(
+                "{name}: the speed (vx, vy) integrated over t covers {ratio:.2} times the \
+                 distance x/y advance: check the calibration of vx, vy and x, y"
+            ));
+        }
+    }
+    if turned_rad > UNIT_CHECK_MIN_RAD || rate_rad > UNIT_CHECK_MIN_RAD {
+        let ratio = rate_rad / turned_rad.max(1e-9);
+        // 57.3 is yaw_rate in deg/s; 1/57.3 a heading in degrees (its steps look small).
+        if !(0.2..=5.0).contains(&ratio) {
+            let which = if ratio > 1.0 {
+                "yaw_rate looks like deg/s (`unit = \"deg/s\"`)"
+            } else {
+                "psi looks like degrees (`unit = \"deg\"`)"
+            };
+            return Err(LogError::Units {
+                path: path.to_path_buf(),
+                message: format!(
+                    "the yaw rate integrated over t turns {rate_rad:.4e} rad while the \
+                     heading psi turns {turned_rad:.4e} rad ({} times as far): {which}; give a \
+                     column map (--columns map.toml) with that unit (see \
+                     data/columns/README.md)",
+                    show_ratio(ratio)
+                ),
+            });
+        }
+    }
+    Ok(warnings)
 }
 
 /// What [`despike_heading`] found.
@@ -575,6 +712,32 @@ pub fn segment_laps(t: &[f64], s_total: &[f64], length_m: f64, start_tolerance_m
     laps
 }
 
+/// A lap that holds an interpolated gap longer than this (s) is not complete.
+pub const GAP_LAP_LIMIT_S: f64 = 0.5;
+
+/// Marks every lap that overlaps one of `gaps` (start, end times on the clock of `t`) as not
+/// complete, and returns those laps.
+pub fn unmark_laps_with_gaps(laps: &mut Laps, t: &[f64], gaps: &[(f64, f64)]) -> Vec<i32> {
+    let mut broken: Vec<i32> = Vec::new();
+    for &(a, b) in gaps {
+        // The samples bracketing the gap belong to the lap(s) it falls in.
+        for k in 0..t.len() {
+            let inside = t[k] >= a && t[k] <= b;
+            let next_inside = k + 1 < t.len() && t[k] < a && t[k + 1] > a;
+            if (inside || next_inside) && laps.lap_complete[k] && !broken.contains(&laps.lap[k]) {
+                broken.push(laps.lap[k]);
+            }
+        }
+    }
+    broken.sort_unstable();
+    for k in 0..t.len() {
+        if broken.contains(&laps.lap[k]) {
+            laps.lap_complete[k] = false;
+        }
+    }
+    broken
+}
+
 // ---------------------------------------------------------------------------------------------
 // Step 6: derivatives
 
@@ -775,6 +938,7 @@ pub fn process_log<T: TrackGeometry + ?Sized>(
 
     // 0. checks and repairs
     check_steer_units(path, &raw.control, cfg.steer_limit_rad, cfg.steer_stretch_s)?;
+    warnings.extend(check_units(path, &raw.state)?);
     let rep = despike_heading(&mut raw.state, cfg.heading_jump_rad);
     if rep.spikes > 0 {
         warnings.push(format!(
@@ -856,8 +1020,40 @@ pub fn process_log<T: TrackGeometry + ?Sized>(
     }
 
     // 5. laps
-    let laps = segment_laps(&sig.t, &fr.s_total, track.length_m(), cfg.start_tolerance_m);
-    let complete = laps.crossings.len().saturating_sub(1);
+    let mut laps = segment_laps(&sig.t, &fr.s_total, track.length_m(), cfg.start_tolerance_m);
+    let gap_limit = (5.0 * raw_dt).max(GAP_LAP_LIMIT_S);
+    let gaps: Vec<(f64, f64)> = aligned
+        .t
+        .windows(2)
+        .filter(|w| w[1] - w[0] > gap_limit)
+        .map(|w| (w[0] - aligned.t[0], w[1] - aligned.t[0]))
+        .collect();
+    let broken = unmark_laps_with_gaps(&mut laps, &sig.t, &gaps);
+    if !broken.is_empty() {
+        warnings.push(format!(
+            "{name}: lap(s) {broken:?} hold a gap of more than {gap_limit:.2} s between samples \
+             (interpolated): they are kept as partial laps, since their lap time and \
+             derivatives are not measured across the gap"
+        ));
+    }
+    let complete = {
+        let mut c: Vec<i32> = (0..sig.t.len())
+            .filter(|&k| laps.lap_complete[k])
+            .map(|k| laps.lap[k])
+            .collect();
+        c.dedup();
+        c.len()
+    };
+    if complete == 0 && !cfg.allow_partial && !broken.is_empty() {
+        return Err(LogError::TooShort {
+            path: path.to_path_buf(),
+            message: format!(
+                "no complete lap: every lap that crosses the start line twice (laps \
+                 {broken:?}) holds a gap of more than {gap_limit:.2} s between samples; record \
+                 a lap without gaps, or pass --allow-partial to keep them as partial laps"
+            ),
+        });
+    }
     if complete == 0 && !cfg.allow_partial {
         let covered = fr.s_total.last().unwrap_or(&0.0) - fr.s_total[0];
         return Err(LogError::NoCompleteLap {
@@ -1064,6 +1260,70 @@ pub(crate) mod tests {
             control,
             ..Default::default()
         }
+    }
+
+    #[test]
+    fn time_speed_and_yaw_units_are_checked_against_the_positions_and_heading() {
+        let p = Path::new("u.csv");
+        // 60 s round a 100 m circle at 20 m/s, 1 kHz, with heading and position noise
+        // that dwarfs each sample's step: consistent units pass without a warning.
+        let mut log = circle_log(100.0, 20.0, 60.0, 1000.0, 20.0, 0.0);
+        let mut seed = 7u64;
+        let mut noise = |amp: f64| {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            amp * ((seed >> 11) as f64 / (1u64 << 53) as f64 - 0.5)
+        };
+        for st in &mut log.state {
+            st.psi = wrap_pi(st.psi + noise(0.02));
+            st.x += noise(0.1);
+            st.y += noise(0.1);
+        }
+        assert_eq!(check_units(p, &log.state).unwrap(), Vec::<String>::new());
+        // Time in ms or ns: refused, naming the unit and the column-map fix.
+        for (scale, unit) in [(1e3, "\"ms\""), (1e9, "\"ns\"")] {
+            let mut l = log.clone();
+            for st in &mut l.state {
+                st.t = 1.7e9 * scale + st.t * scale;
+            }
+            let e = check_units(p, &l.state).unwrap_err().to_string();
+            assert!(e.starts_with("u.csv: ") && e.contains(unit), "{e}");
+        }
+        // Speed in km/h or mph: refused, naming the unit; 1.5 times: a warning.
+        for (scale, unit) in [(3.6, "km/h"), (2.237, "mph")] {
+            let mut l = log.clone();
+            for st in &mut l.state {
+                st.vx *= scale;
+            }
+            let e = check_units(p, &l.state).unwrap_err().to_string();
+            assert!(e.contains(&format!("look like {unit}")), "{e}");
+        }
+        let mut l = log.clone();
+        for st in &mut l.state {
+            st.vx *= 1.5;
+        }
+        let w = check_units(p, &l.state).unwrap();
+        assert!(w.len() == 1 && w[0].contains("1.50 times"), "{w:?}");
+        // Yaw rate in deg/s, or the heading in degrees: refused, naming the column.
+        let mut l = log.clone();
+        for st in &mut l.state {
+            st.yaw_rate = st.yaw_rate.to_degrees();
+        }
+        let e = check_units(p, &l.state).unwrap_err().to_string();
+        assert!(e.contains("yaw_rate looks like deg/s"), "{e}");
+        let mut l = log.clone();
+        for st in &mut l.state {
+            st.psi = st.psi.to_degrees();
+        }
+        let e = check_units(p, &l.state).unwrap_err().to_string();
+        assert!(e.contains("psi looks like degrees"), "{e}");
+        // A car standing still (or barely moving) is not judged.
+        let mut l = log.clone();
+        for st in &mut l.state {
+            st.vx = 1.0;
+        }
+        assert!(check_units(p, &l.state).unwrap().is_empty());
     }
 
     #[test]
@@ -1291,6 +1551,53 @@ pub(crate) mod tests {
             "{:?}",
             out.summary[0]
         );
+    }
+
+    #[test]
+    fn a_lap_with_a_gap_is_kept_as_partial() {
+        // 100 s round a 50 m circle at 10 m/s (31.4 s laps, the first crossing at 29.9 s):
+        // laps 1 (29.9-61.3 s) and 2 (61.3-92.7 s) are complete.
+        let (r, v) = (50.0, 10.0);
+        let log = circle_log(r, v, 100.0, 100.0, 20.0, 0.3);
+        let p = Path::new("gap.csv");
+        let cfg = ProcessConfig::default();
+        let whole = process_log(p, log.clone(), &Circle { r }, &cfg).unwrap();
+        let complete = |o: &Processed| -> Vec<i32> {
+            o.summary
+                .iter()
+                .filter(|l| l.lap_complete)
+                .map(|l| l.lap)
+                .collect()
+        };
+        assert_eq!(complete(&whole), vec![1, 2]);
+        // 2 s of state missing inside lap 2 (t = 70-72 s): lap 2 becomes partial.
+        let mut gappy = log.clone();
+        gappy.state.retain(|st| !(st.t > 70.0 && st.t < 72.0));
+        let out = process_log(p, gappy, &Circle { r }, &cfg).unwrap();
+        assert_eq!(complete(&out), vec![1]);
+        assert!(
+            out.warnings
+                .iter()
+                .any(|w| w.contains("lap(s) [2]") && w.contains("gap")),
+            "{:?}",
+            out.warnings
+        );
+        // A gap of 0.3 s (below the 0.5 s limit) leaves the lap complete.
+        let mut short = log.clone();
+        short.state.retain(|st| !(st.t > 70.0 && st.t < 70.3));
+        let out = process_log(p, short, &Circle { r }, &cfg).unwrap();
+        assert_eq!(complete(&out), vec![1, 2]);
+        // Gaps in every complete lap: refused unless partial laps are allowed.
+        let mut both = log;
+        let in_a_gap = |t: f64| (t > 40.0 && t < 42.0) || (t > 70.0 && t < 72.0);
+        both.state.retain(|st| !in_a_gap(st.t));
+        let e = process_log(p, both.clone(), &Circle { r }, &cfg).unwrap_err();
+        assert!(e.to_string().contains("laps [1, 2]"), "{e}");
+        let cfg = ProcessConfig {
+            allow_partial: true,
+            ..Default::default()
+        };
+        assert!(complete(&process_log(p, both, &Circle { r }, &cfg).unwrap()).is_empty());
     }
 
     #[test]

@@ -161,6 +161,14 @@ impl ColumnMap {
                 )));
             }
         }
+        let core = super::table::LapTable::core_column_names();
+        if let Some(name) = map.extra.keys().find(|n| core.contains(&n.as_str())) {
+            return Err(bad(format!(
+                "[extra] `{name}` is a column the lap table already has ({}): give the extra \
+                 column another name",
+                core.join(", ")
+            )));
+        }
         for (name, spec) in map.signals.iter().chain(&map.extra) {
             if let SignalSpec::Spec(c) = spec {
                 check_conversion(c, name, true).map_err(bad)?;
@@ -214,6 +222,16 @@ fn check_conversion(c: &Conversion, name: &str, top: bool) -> Result<(), String>
             return Err(format!("`{name}`: {key} = {v} must be a finite number"));
         }
     }
+    // A shift undoes a sensor or logging lag (tens to hundreds of ms); seconds beyond this
+    // move the whole signal off the log and leave its end value held everywhere.
+    if let Some(v) = c.shift_s
+        && v.abs() > MAX_SHIFT_S
+    {
+        return Err(format!(
+            "`{name}`: shift_s = {v} s is beyond +-{MAX_SHIFT_S} s: a shift undoes a lag of \
+             the sensor (typically under 1 s); check the unit (seconds)"
+        ));
+    }
     if let Some([lo, hi]) = c.clamp
         && !(lo <= hi)
     {
@@ -223,6 +241,9 @@ fn check_conversion(c: &Conversion, name: &str, top: bool) -> Result<(), String>
     }
     Ok(())
 }
+
+/// Largest |shift_s| a column map may give (s).
+pub const MAX_SHIFT_S: f64 = 5.0;
 
 /// Reads a CSV or Parquet log (by extension) with an optional column map.
 pub fn read_tabular(path: &Path, map: Option<&ColumnMap>) -> Result<ReadOutcome, LogError> {
@@ -614,6 +635,7 @@ fn frame_to_log(
         resolved.insert(signal.to_string(), values);
     }
     let mut extra = Vec::new();
+    let core = super::table::LapTable::core_column_names();
     for (name, spec) in &map.extra {
         let v = match spec {
             SignalSpec::Column(col) => ctx.raw_column(name, col)?,
@@ -631,6 +653,15 @@ fn frame_to_log(
                 .column(name)
                 .map(|c| c.dtype().is_primitive_numeric())
                 .unwrap_or(false);
+            if !taken && numeric && core.contains(&name) {
+                ctx.warnings.push(format!(
+                    "{}: column `{name}` is not passed through: the lap table computes its own \
+                     `{name}`; a column map can keep it under another name ([extra] \
+                     log_{name} = \"{name}\")",
+                    path.display()
+                ));
+                continue;
+            }
             if !taken
                 && numeric
                 && let Some(v) = column_f64(path, df, name)?
@@ -718,6 +749,39 @@ mod tests {
         assert!(l.control_on_state_times);
         assert_eq!(l.extra_columns[0].name, "wheel");
         assert_eq!(l.extra_columns[0].values, vec![7.0, 8.0]);
+    }
+
+    #[test]
+    fn columns_named_like_lap_table_columns_are_not_passed_through_or_mapped() {
+        // A log column `s` (or `lap`) would collide with the lap table's own: it is left
+        // out with a warning naming the column-map fix.
+        let csv = CSV
+            .replace("accel_cmd,wheel", "accel_cmd,s")
+            .replace("0.5,7", "0.5,3");
+        let out = read_csv_bytes(
+            Path::new("a.csv"),
+            csv.replace("0.5,8", "0.5,4").as_bytes(),
+            None,
+        )
+        .unwrap();
+        assert!(out.log.extra_columns.is_empty());
+        assert!(
+            out.warnings
+                .iter()
+                .any(|w| w.contains("`s` is not passed through") && w.contains("log_s")),
+            "{:?}",
+            out.warnings
+        );
+        // Under [extra] it is an error when the map is read.
+        let e = ColumnMap::parse(Path::new("m.toml"), "[extra]\nlap = \"wheel\"\n").unwrap_err();
+        let e = e.to_string();
+        assert!(
+            e.contains("m.toml") && e.contains("[extra] `lap`") && e.contains("another name"),
+            "{e}"
+        );
+        let ok = ColumnMap::parse(Path::new("m.toml"), "[extra]\nlog_s = \"s\"\n").unwrap();
+        let out = read_csv_bytes(Path::new("a.csv"), csv.as_bytes(), Some(&ok)).unwrap();
+        assert_eq!(out.log.extra_columns[0].name, "log_s");
     }
 
     #[test]
@@ -858,6 +922,8 @@ mod tests {
             ("clamp = [nan, 1.0]", "low <= high"),
             ("scale = inf", "scale = inf must be a finite number"),
             ("shift_s = nan", "shift_s = NaN must be a finite number"),
+            ("shift_s = 1000", "shift_s = 1000 s is beyond +-5 s"),
+            ("shift_s = -5.5", "shift_s = -5.5 s is beyond +-5 s"),
         ] {
             let text = format!("[signals]\npedal = {{ column = \"p\", {spec} }}\n");
             let e = ColumnMap::parse(p, &text).unwrap_err().to_string();

@@ -773,11 +773,6 @@ impl Controller for MpcController {
     }
 }
 
-/// Largest distance (m) between a plan's point and the point its `s` and `e_y` give on the
-/// track it is driven on. Loading the same CSV gives the same spline (mm); a different
-/// layout of the same length is off by metres at least somewhere.
-const PLAN_ON_TRACK_TOL_M: f64 = 0.5;
-
 /// Checks that `plan` belongs to `track` and can be interpolated.
 fn check_plan(track: &Track, plan: &Plan) -> Result<(), MpcError> {
     if plan.len() < 4 {
@@ -799,23 +794,9 @@ fn check_plan(track: &Track, plan: &Plan) -> Result<(), MpcError> {
         });
     }
     // Same length is not the same track: a reversed copy (or another layout of that length)
-    // puts the plan's points elsewhere. A plan's points are the centre line plus `e_y` along
-    // the normal, so on its own track they agree to the spline's rounding.
-    let (mut worst_m, mut worst_s) = (0.0f64, 0.0);
-    for k in 0..plan.len() {
-        let s = plan.s_m[k];
-        let [cx, cy] = track.point(s);
-        let [tx, ty] = track.tangent(s);
-        let e = plan.e_y_m[k];
-        let gap = (cx - ty * e - plan.x_m[k]).hypot(cy + tx * e - plan.y_m[k]);
-        if !(gap <= worst_m) {
-            (worst_m, worst_s) = (gap, s);
-            if gap.is_nan() {
-                break;
-            }
-        }
-    }
-    if !(worst_m <= PLAN_ON_TRACK_TOL_M) {
+    // puts the plan's points elsewhere.
+    let (worst_m, worst_s) = plan.distance_from_track(track);
+    if !(worst_m <= crate::plan::PLAN_ON_TRACK_TOL_M) {
         return Err(MpcError::Plan {
             message: format!(
                 "made on `{}`, whose line is not this track `{}`: at s = {worst_s:.0} m the plan's point is {worst_m:.1} m from where its e_y puts it on this track (a plan made on the reversed track, or on another layout of the same length?): pass the plan's track with --track, or plan again on this one",

@@ -448,4 +448,20 @@ fn a_plan_made_on_the_reversed_track_is_refused_though_the_length_matches() {
         "{msg}"
     );
     assert!(MpcController::new(&track, &vehicle, &plan, None, &config).is_ok());
+    // The planner refuses it as a warm start too, before any step.
+    let e = crate::plan::plan_time(
+        &reversed,
+        &vehicle,
+        &crate::plan::PlanConfig::default(),
+        crate::plan::Start::Warm(&plan),
+        &crate::plan::ZeroCompensation,
+        Some(1),
+        &mut |_| {},
+    )
+    .expect_err("a warm start of the reversed track is refused");
+    assert!(
+        matches!(e, crate::plan::PlanError::WarmOtherLayout { gap_m, .. } if gap_m > 100.0),
+        "{e}"
+    );
+    assert!(e.to_string().contains("reversed"), "{e}");
 }

@@ -80,6 +80,20 @@ pub enum PlanError {
         /// Length of the track given (m).
         track_length_m: f64,
     },
+    /// The warm-start plan has this track's length but lies elsewhere (another layout).
+    #[error(
+        "{path}: warm-start plan does not lie on this track: at s = {at_s_m:.0} m its point \
+         is {gap_m:.1} m from where its e_y puts it here (a plan made on the reversed track, or \
+         on another layout of the same length?): pass a plan made on the same track"
+    )]
+    WarmOtherLayout {
+        /// The plan's track name.
+        path: PathBuf,
+        /// Largest distance (m).
+        gap_m: f64,
+        /// Where (m).
+        at_s_m: f64,
+    },
     /// A compensation model cannot be evaluated on plan quantities.
     #[error("{source_name}: compensation feature `{feature}` is not a plan quantity: {fix}")]
     Compensation {

@@ -290,7 +290,35 @@ pub struct PlanPoint {
     pub kappa_1_m: f64,
 }
 
+/// Largest distance (m) between a plan's point and the point its `s` and `e_y` give on a
+/// track for the plan to belong to that track. Loading the same CSV gives the same spline
+/// (mm); a different layout of the same length is off by metres at least somewhere.
+pub const PLAN_ON_TRACK_TOL_M: f64 = 0.5;
+
 impl Plan {
+    /// The largest distance (m) between the plan's points and where its `s` and `e_y` put
+    /// them on `track`, and the `s` (m) where it is. A plan's points are the centre line
+    /// plus `e_y` along the normal, so on its own track this is the spline's rounding; a
+    /// reversed copy, or another layout of the same length, puts them metres away. NaN if a
+    /// point is not finite.
+    pub fn distance_from_track(&self, track: &Track) -> (f64, f64) {
+        let (mut worst_m, mut worst_s) = (0.0f64, 0.0);
+        for k in 0..self.len() {
+            let s = self.s_m[k];
+            let [cx, cy] = track.point(s);
+            let [tx, ty] = track.tangent(s);
+            let e = self.e_y_m[k];
+            let gap = (cx - ty * e - self.x_m[k]).hypot(cy + tx * e - self.y_m[k]);
+            if !(gap <= worst_m) {
+                (worst_m, worst_s) = (gap, s);
+                if gap.is_nan() {
+                    break;
+                }
+            }
+        }
+        (worst_m, worst_s)
+    }
+
     /// Number of stages.
     pub fn len(&self) -> usize {
         self.s_m.len()
@@ -641,6 +669,14 @@ fn solve_time(
                     path: std::path::PathBuf::from(&p.summary.track),
                     plan_length_m: p.summary.track_length_m,
                     track_length_m: l,
+                });
+            }
+            let (gap_m, at_s_m) = p.distance_from_track(track);
+            if !(gap_m <= PLAN_ON_TRACK_TOL_M) {
+                return Err(PlanError::WarmOtherLayout {
+                    path: std::path::PathBuf::from(&p.summary.track),
+                    gap_m,
+                    at_s_m,
                 });
             }
             p.clone()

@@ -207,6 +207,9 @@ fn an_infeasible_warm_start_is_repaired_or_flagged() {
         bad.e_psi_rad[k] = 0.2 * zig;
         bad.e_y_m[k] = 8.0 * zig; // the corridor is +-5 m minus the half-width
         bad.steer_rad[k] = 0.1 * zig;
+        // The points follow e_y, as in a plan file (a warm start must lie on its track).
+        let ([cx, cy], [tx, ty]) = (track.point(bad.s_m[k]), track.tangent(bad.s_m[k]));
+        (bad.x_m[k], bad.y_m[k]) = (cx - ty * bad.e_y_m[k], cy + tx * bad.e_y_m[k]);
     }
     let repaired = nominal_time_plan(&track, &vehicle, &config, Start::Warm(&bad), None);
     assert!(repaired.summary.converged, "{:?}", repaired.summary);

@@ -34,6 +34,20 @@ pub enum SqlError {
         /// The registered tables with their columns.
         tables: String,
     },
+    /// The SQL file is not one query (a SELECT, or WITH ... SELECT).
+    #[error(
+        "{path}: `{found}` is not a query: pitwall query runs one SELECT (or WITH ... SELECT) \
+         statement over copies of the tables and writes nothing back"
+    )]
+    NotAQuery {
+        /// The SQL file.
+        path: PathBuf,
+        /// The statement's first word.
+        found: String,
+    },
+    /// Two `--table` arguments give one name.
+    #[error("--table {0}: the name is given twice; give each table its own name")]
+    DuplicateTable(String),
     /// A `--table` argument is malformed.
     #[error("--table `{0}`: write NAME=FILE.parquet, e.g. --table laps=laps.parquet")]
     TableArg(String),
@@ -75,12 +89,49 @@ pub fn read_table(path: &Path) -> Result<DataFrame, SqlError> {
     }
 }
 
+/// The first word of `sql` after `--` and `/* */` comments.
+fn first_word(sql: &str) -> String {
+    let mut rest = sql.trim_start();
+    loop {
+        if let Some(r) = rest.strip_prefix("--") {
+            rest = r.split_once('\n').map_or("", |(_, b)| b).trim_start();
+        } else if let Some(r) = rest.strip_prefix("/*") {
+            rest = r.split_once("*/").map_or("", |(_, b)| b).trim_start();
+        } else {
+            break;
+        }
+    }
+    rest.split(|c: char| c.is_whitespace() || c == ';')
+        .next()
+        .unwrap_or("")
+        .to_string()
+}
+
 /// Runs `sql` (read from `sql_path`, which names it in errors) over the named tables.
 pub fn run_query(
     sql_path: &Path,
     sql: &str,
     tables: &[(String, PathBuf)],
 ) -> Result<DataFrame, SqlError> {
+    let first = first_word(sql);
+    if !(first.eq_ignore_ascii_case("select")
+        || first.eq_ignore_ascii_case("with")
+        || first.starts_with('('))
+    {
+        return Err(SqlError::NotAQuery {
+            path: sql_path.to_path_buf(),
+            found: if first.is_empty() {
+                "(empty)".into()
+            } else {
+                first
+            },
+        });
+    }
+    for (i, (name, _)) in tables.iter().enumerate() {
+        if tables[..i].iter().any(|(n, _)| n == name) {
+            return Err(SqlError::DuplicateTable(name.clone()));
+        }
+    }
     let mut ctx = SQLContext::new();
     let mut listing = Vec::new();
     for (name, path) in tables {
@@ -184,6 +235,31 @@ mod tests {
             "{e}"
         );
         assert!(parse_table_arg("laps").is_err());
+        // Only queries run, and each table name is given once.
+        for (sql, word) in [
+            ("DROP TABLE laps", "DROP"),
+            ("-- c\n/* d */ delete FROM laps", "delete"),
+            ("-- only a comment", "(empty)"),
+        ] {
+            let e = run_query(Path::new("q.sql"), sql, &tables).unwrap_err();
+            assert!(
+                matches!(&e, SqlError::NotAQuery { found, .. } if found == word),
+                "{sql}: {e}"
+            );
+        }
+        let with = "/* x */ WITH f AS (SELECT vx FROM laps) SELECT COUNT(*) AS n FROM f";
+        assert_eq!(
+            run_query(Path::new("q.sql"), with, &tables)
+                .unwrap()
+                .height(),
+            1
+        );
+        let twice = vec![tables[0].clone(), tables[0].clone()];
+        let e = run_query(Path::new("q.sql"), "SELECT * FROM laps", &twice).unwrap_err();
+        assert!(
+            matches!(e, SqlError::DuplicateTable(ref n) if n == "laps"),
+            "{e}"
+        );
         let csv = dir.path().join("r.csv");
         let mut out = out;
         write_result(&csv, &mut out, &Header::new("pitwall.query", 1)).unwrap();

@@ -313,7 +313,15 @@ impl EffectsConfig {
                 start = 1;
                 Self::nominal(vehicle).to_table()
             }
-            Some("default") | Some("") if tokens.len() == 1 => return Ok(Self::real_car()),
+            Some("") if tokens.len() == 1 => {
+                return Err(err(
+                    "",
+                    "empty: pass `default` (the real car), `none`, a list of effects or a TOML \
+                     file"
+                        .into(),
+                ));
+            }
+            Some("default") if tokens.len() == 1 => return Ok(Self::real_car()),
             Some("default") => {
                 start = 1;
                 defaults.clone()
@@ -767,6 +775,8 @@ mod tests {
             ("none,road_grade:scale=2", "has no parameters"),
             ("none,aero_drag:cxw=-1", "`aero_drag.cxw` = -1"),
             ("none,tire_load_sensitivity:k_load=1.5", "in [0, 1)"),
+            ("", "empty: pass `default`"),
+            ("  ", "empty: pass `default`"),
         ];
         for (spec, want) in cases {
             let e = EffectsConfig::from_spec(spec, &v).unwrap_err().to_string();

@@ -121,6 +121,9 @@ pub enum StopReason {
     },
 }
 
+/// Most laps one recording holds (it is kept in memory until written).
+pub const MAX_LAPS: u32 = 500;
+
 impl StopReason {
     /// A one-line explanation.
     pub fn message(&self) -> String {
@@ -191,11 +194,14 @@ pub fn run(
         "control rate (--control-rate-hz)",
     )?;
     let n_state = steps_per(rate, config.state_rate_hz, "state rate (--state-rate-hz)")?;
-    if config.laps == 0 {
+    if config.laps == 0 || config.laps > MAX_LAPS {
         return Err(SimError::InvalidConfig {
             field: "laps (--laps)".into(),
-            value: 0.0,
-            need: "at least 1".into(),
+            value: config.laps as f64,
+            need: format!(
+                "1 to {MAX_LAPS} (the recording is held in memory, about 3 MB per lap at \
+                 100 Hz): record a longer stint as several logs"
+            ),
         });
     }
     let track = plant.track();

@@ -133,12 +133,14 @@ impl SysidConfig {
             return bad("max-iters", "0".into(), ">= 1");
         }
         if let Some(s) = &self.shooting
-            && !(s.horizon_s.is_finite() && s.horizon_s > 0.0)
+            && !(s.horizon_s.is_finite() && s.horizon_s > 0.0 && s.horizon_s <= 10.0)
         {
+            // Open-loop simulations longer than a few seconds drift off any real car (and
+            // the cost grows with the horizon); 10 s is far beyond the useful range.
             return bad(
                 "shooting-horizon",
                 s.horizon_s.to_string(),
-                "> 0 s (or 0 to turn it off)",
+                "in (0, 10] s (or 0 to turn it off)",
             );
         }
         if self.samples_per_param == 0 {
@@ -847,13 +849,28 @@ pub fn identify(
         .filter(|(_, x)| x.abs() > 0.2)
         .collect();
     weakest.sort_by(|a, b| b.1.abs().total_cmp(&a.1.abs()));
-    let identifiable = lmin > config.tol_identifiable * lmax;
+    // No information at all (a zero or NaN information matrix: the residuals do not move
+    // with the free parameters) has no ratio to report.
+    let no_info = !(lmax > 0.0 && lmax.is_finite());
+    let identifiable = !no_info && lmin > config.tol_identifiable * lmax;
+    if no_info {
+        warnings.push(format!(
+            "not identifiable from these data: the residuals do not change with the free \
+             parameters ({}), so the information matrix is zero: free other parameters, or \
+             record data that excite these",
+            scaled
+                .iter()
+                .map(|s| s.id.name())
+                .collect::<Vec<_>>()
+                .join(", ")
+        ));
+    }
     let combo = weakest
         .iter()
         .map(|(nm, x)| format!("{x:+.2} {nm}"))
         .collect::<Vec<_>>()
         .join(" ");
-    if !identifiable {
+    if !identifiable && !no_info {
         warnings.push(format!(
             "not identifiable from these data: the information matrix is near-singular \
              (lambda_min / lambda_max = {:.1e}); the data do not determine the combination \
@@ -960,7 +977,11 @@ pub fn identify(
         correlation,
         identifiability: Identifiability {
             eigenvalues: order.iter().map(|&i| eig.eigenvalues[i]).collect(),
-            condition_number: lmax / lmin.max(1e-300),
+            condition_number: if no_info {
+                f64::INFINITY
+            } else {
+                lmax / lmin.max(1e-300)
+            },
             weakest,
             identifiable,
         },

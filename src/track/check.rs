@@ -98,6 +98,59 @@ pub(super) fn validate_raw(
             ),
         });
     }
+    // Banking in degrees or a height column in the wrong unit gives a car that cannot stay
+    // on the road (and a planner that blames the tyres). The steepest banked ovals are about
+    // 33 deg (0.58 rad) and the steepest circuit climbs about 18 %; these bounds leave room.
+    const MAX_BANK_RAD: f64 = 0.7;
+    const MAX_GRADE: f64 = 0.35;
+    if let Some(b) = &clean.bank_rad
+        && let Some(i) = (0..n).find(|&i| b[i].abs() > MAX_BANK_RAD)
+    {
+        return Err(TrackError::Parse {
+            path: path.to_path_buf(),
+            line: clean.line[i],
+            message: format!(
+                "bank_rad = {} is {:.0} deg, beyond {MAX_BANK_RAD} rad ({:.0} deg; the steepest \
+                 banked ovals are about 0.58 rad): bank_rad is in radians (degrees x pi/180)",
+                b[i],
+                b[i].to_degrees(),
+                MAX_BANK_RAD.to_degrees()
+            ),
+        });
+    }
+    if let Some(z) = &clean.z_m {
+        // The climb over at least 10 m of track, so that survey noise on close points does
+        // not count as grade.
+        let mut j = 0;
+        let mut run = 0.0;
+        for i in 0..n {
+            if i > 0 {
+                run -= (clean.x_m[i] - clean.x_m[i - 1]).hypot(clean.y_m[i] - clean.y_m[i - 1]);
+            }
+            while run < 10.0 && j + 1 < n {
+                run += (clean.x_m[j + 1] - clean.x_m[j]).hypot(clean.y_m[j + 1] - clean.y_m[j]);
+                j += 1;
+            }
+            if j <= i || run < 10.0 {
+                break;
+            }
+            let grade = (z[j] - z[i]) / run;
+            if grade.abs() > MAX_GRADE {
+                return Err(TrackError::Parse {
+                    path: path.to_path_buf(),
+                    line: clean.line[j],
+                    message: format!(
+                        "z_m climbs {:.1} m over {run:.1} m of track (a {:.0} % grade, beyond \
+                         {:.0} %; the steepest circuits climb about 18 %): z_m is in metres, \
+                         like x_m and y_m",
+                        z[j] - z[i],
+                        100.0 * grade.abs(),
+                        100.0 * MAX_GRADE
+                    ),
+                });
+            }
+        }
+    }
     // The Nordschleife with its GP loop is about 26 km: 100 km is no circuit, and the arc
     // length grid of a longer one (one sample per metre) would not fit in memory.
     const MAX_LENGTH_M: f64 = 100_000.0;

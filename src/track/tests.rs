@@ -331,6 +331,40 @@ fn bad_tracks_are_refused_with_clear_errors() {
     assert!(matches!(e, TrackError::TooLong { .. }), "{e}");
     assert!(e.to_string().contains("in metres"), "{e}");
 
+    // Banking in degrees, and a climb no circuit has, are named by line; real values build.
+    let mut banked = circle(200.0, 250, true);
+    banked.bank_rad = Some(vec![0.1; 250]);
+    assert!(build(&banked).is_ok());
+    banked.bank_rad.as_mut().unwrap()[40] = 15.0;
+    let e = build(&banked).unwrap_err();
+    assert!(matches!(e, TrackError::Parse { line: 42, .. }), "{e}");
+    assert!(e.to_string().contains("radians"), "{e}");
+    let mut hilly = circle(200.0, 250, true);
+    // 10 m up and down over the lap (a 4 % grade at most): fine.
+    hilly.z_m = Some(
+        (0..250)
+            .map(|i| 10.0 * (std::f64::consts::TAU * i as f64 / 250.0).sin())
+            .collect(),
+    );
+    assert!(build(&hilly).is_ok());
+    // A 45 deg ramp.
+    hilly.z_m = Some(
+        (0..250)
+            .map(|i| {
+                if i < 100 {
+                    0.0
+                } else {
+                    5.03 * (i - 100).min(20) as f64
+                }
+            })
+            .collect(),
+    );
+    let e = build(&hilly).unwrap_err();
+    assert!(
+        e.to_string().contains("grade") && e.to_string().contains("z_m is in metres"),
+        "{e}"
+    );
+
     // NaN in a file.
     let text = "# x_m,y_m,w_tr_right_m,w_tr_left_m\n0,0,5,5\nnan,1,5,5\n";
     let e = io::parse_csv(text, Path::new("bad.csv")).unwrap_err();

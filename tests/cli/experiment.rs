@@ -168,6 +168,12 @@ fn bad_arguments_name_the_setting_and_write_nothing() {
     let o = pitwall(&["experiment", "--out", plain.to_str().unwrap()]);
     assert_eq!(o.status.code(), Some(2), "{}", show(&o));
     assert!(String::from_utf8_lossy(&o.stderr).contains("is a file"));
+    // So is an --out inside a file.
+    let inside = plain.join("exp");
+    let o = pitwall(&["experiment", "--out", inside.to_str().unwrap()]);
+    assert_eq!(o.status.code(), Some(2), "{}", show(&o));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("plain.txt is a file"), "{err}");
     assert_eq!(std::fs::read(&track).unwrap(), before);
     assert_eq!(std::fs::read(&plain).unwrap(), b"notes");
 }

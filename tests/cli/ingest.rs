@@ -253,6 +253,12 @@ fn queries_run_over_the_lap_table() {
     let r = run(&["ingest", s(&mcap), "--out", s(&mcap)]);
     assert_eq!(r.code, 2);
     assert!(r.stderr.contains("also an input"), "{}", r.stderr);
+    // A lap table named .csv would be Parquet bytes the next stage reads as CSV: refused.
+    let as_csv = dir.path().join("laps.csv");
+    let r = run(&["ingest", s(&mcap), "--out", s(&as_csv)]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("name it .parquet"), "{}", r.stderr);
+    assert!(!as_csv.exists());
     let r = run(&[
         "query",
         s(&queries.join("lap_summary.sql")),

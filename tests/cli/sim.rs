@@ -160,7 +160,7 @@ fn a_car_that_cannot_be_driven_ends_with_a_message_and_a_partial_log() {
 #[test]
 fn bad_options_fail_with_the_name_and_the_fix_and_write_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let cases: [(&[&str], &str); 6] = [
+    let cases: [(&[&str], &str); 8] = [
         (
             &["--effects", "none,aero_downfroce"],
             "unknown effect `aero_downfroce`",
@@ -173,6 +173,8 @@ fn bad_options_fail_with_the_name_and_the_fix_and_write_nothing() {
         (&["--track", "no_such_track.csv"], "no_such_track.csv"),
         (&["--driver-aggressiveness", "2"], "--driver-aggressiveness"),
         (&["--plant-rate-hz", "100"], "--plant-rate-hz"),
+        (&["--effects", ""], "empty: pass `default`"),
+        (&["--laps", "1000000"], "1 to 500"),
     ];
     for (extra, want) in cases {
         let mut args = vec!["sim", "--out", "x.mcap"];
@@ -186,6 +188,23 @@ fn bad_options_fail_with_the_name_and_the_fix_and_write_nothing() {
         );
         assert!(!dir.path().join("x.mcap").exists());
     }
+    // The help's own example: an effect list starting with `-` is a value, not a flag.
+    let r = run_in(
+        dir.path(),
+        &[
+            "sim",
+            "--effects",
+            "-sensor_noise,-control_latency",
+            "--laps",
+            "0",
+        ],
+    );
+    assert_eq!(r.code, 2, "{}", r.stderr);
+    assert!(
+        r.stderr.contains("laps") && !r.stderr.contains("unexpected argument"),
+        "{}",
+        r.stderr
+    );
     let r = run_in(dir.path(), &["sim", "--out", "x.txt"]);
     assert_eq!(r.code, 2);
     assert!(
