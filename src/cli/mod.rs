@@ -73,8 +73,8 @@ pub enum Out<'a> {
     File(&'a Path),
     /// A folder the command fills.
     Dir(&'a Path),
-    /// A file written as Parquet, so it must be named `.parquet` (the next stage picks the
-    /// reader by the extension).
+    /// A file written as Parquet, so it must be named `.parquet` or `.pq` (the next stage
+    /// picks the reader by the extension).
     Parquet(&'a Path),
 }
 
@@ -105,12 +105,12 @@ pub fn check_outputs(inputs: &[&Path], outputs: &[Out<'_>]) -> anyhow::Result<()
         if matches!(o, Out::Parquet(_))
             && !path
                 .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("parquet"))
+                .is_some_and(|e| e.eq_ignore_ascii_case("parquet") || e.eq_ignore_ascii_case("pq"))
         {
             anyhow::bail!(
                 "{}: this output is written as Parquet, and the stages after this one choose \
-                 their reader by the extension: name it .parquet (`pitwall query` turns a \
-                 table into CSV)",
+                 their reader by the extension: name it .parquet (or .pq; `pitwall query` \
+                 turns a table into CSV)",
                 path.display()
             );
         }

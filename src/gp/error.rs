@@ -52,12 +52,12 @@ pub enum GpError {
         /// The value found there.
         value: f64,
     },
-    /// CG failed and the exact solve does not fit in memory.
+    /// CG failed and the exact fallback is too large (points or memory).
     #[error(
         "output `{output}`: CG did not converge (relative residual {relative_residual:.2e} after \
-         {iterations} iterations) and the dense factor of {n} points does not fit in \
-         max_dense_gib = {limit_gib} GiB for an exact solve: raise cg_max_iters or \
-         max_dense_gib, or tune the hyperparameters on more points (--max-hyper)"
+         {iterations} iterations), and {n} points are too many for the exact fallback (more \
+         than 16384, or a dense factor beyond max_dense_gib = {limit_gib} GiB): raise \
+         cg_max_iters, or tune the hyperparameters on more points (--max-hyper)"
     )]
     CgFailed {
         /// The output.

@@ -149,9 +149,11 @@ pub(crate) fn half_log_det(l: &[f64], n: usize) -> f64 {
     (0..n).map(|i| l[i * n + i].ln()).sum()
 }
 
-/// CG that stops this many times above its tolerance is redone by Cholesky when the dense
-/// factor fits in memory.
-const CG_FALLBACK_FACTOR: f64 = 100.0;
+/// CG that stops above this relative residual (or 100 times its tolerance, if larger) is
+/// redone by Cholesky when the dense factor fits in memory and `n` is at most
+/// [`CG_FALLBACK_MAX_N`] (16 384 points: 1.5e12 flops, about a minute here).
+const CG_FALLBACK_REL: f64 = 1e-4;
+const CG_FALLBACK_MAX_N: usize = 16_384;
 /// A relative residual above this leaves a posterior mean with no accuracy at all.
 const CG_USELESS_REL: f64 = 0.1;
 
@@ -199,6 +201,7 @@ pub(crate) fn condition(
         config.lowrank_max_rank,
     );
 
+    let mut solver = solver;
     let (alpha, jitter, dense_factor, cg_report) = match solver {
         Solver::Cholesky | Solver::Auto => {
             let need = dense_bytes(n);
@@ -236,8 +239,11 @@ pub(crate) fn condition(
                 config.cg_max_iters,
             );
             let fits_dense = dense_bytes(n) <= config.max_dense_gib * (1u64 << 30) as f64;
-            let far = out.report.relative_residual > CG_FALLBACK_FACTOR * config.cg_tol_rel;
-            if !out.report.converged && far && fits_dense {
+            let rel = out.report.relative_residual;
+            // Redo only a harmful result, and only at a size whose factor takes seconds to
+            // a minute; a slightly unconverged CG is a good mean and stays a warning.
+            let harmful = rel > CG_FALLBACK_REL.max(100.0 * config.cg_tol_rel);
+            if !out.report.converged && harmful && fits_dense && n <= CG_FALLBACK_MAX_N {
                 // CG failed (an ill-conditioned Gram: tiny noise, hyperparameters tuned on a
                 // few points): the exact solve costs more but gives the posterior the model
                 // claims to be.
@@ -247,6 +253,7 @@ pub(crate) fn condition(
                      (tolerance {:.0e}); solved by Cholesky instead",
                     out.report.iterations, out.report.relative_residual, config.cg_tol_rel
                 ));
+                solver = Solver::Cholesky;
                 let (l, jitter) = cholesky_with_jitter(&xs, sf2, sn2, &config.jitter, par, name)?;
                 let mut alpha = y.to_vec();
                 solve_llt_in_place(&l, n, &mut alpha, par);
@@ -257,7 +264,7 @@ pub(crate) fn condition(
                     Some(out.report),
                 )
             } else {
-                if !out.report.converged && out.report.relative_residual > CG_USELESS_REL {
+                if !out.report.converged && rel > CG_USELESS_REL {
                     return Err(GpError::CgFailed {
                         output: name.to_string(),
                         n,
@@ -380,6 +387,7 @@ mod tests {
             post.warnings
         );
         assert_eq!(post.alpha, exact.alpha);
+        assert_eq!(post.report.solver, Solver::Cholesky);
         // Without the memory for the exact solve, a useless CG result is refused.
         let tiny = GpConfig {
             max_dense_gib: 1e-9,

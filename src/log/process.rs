@@ -320,18 +320,27 @@ pub fn check_units(path: &Path, state: &[StateSample]) -> Result<Vec<String>, Lo
         let ratio = rate_rad / turned_rad.max(1e-9);
         // 57.3 is yaw_rate in deg/s; 1/57.3 a heading in degrees (its steps look small).
         if !(0.2..=5.0).contains(&ratio) {
-            let which = if ratio > 1.0 {
-                "yaw_rate looks like deg/s (`unit = \"deg/s\"`)"
+            // Within a factor of 2 of 57.3 (or 1/57.3): degrees, with room for heading
+            // noise, which makes the per-sample heading steps less exact.
+            let deg = 180.0 / std::f64::consts::PI;
+            let unit_fix = "give a column map (--columns map.toml) with that unit (see \
+                            data/columns/README.md)";
+            let which = if (0.5 * deg..=2.0 * deg).contains(&ratio) {
+                format!("yaw_rate looks like deg/s (`unit = \"deg/s\"`); {unit_fix}")
+            } else if (0.5 / deg..=2.0 / deg).contains(&ratio) {
+                format!("psi looks like degrees (`unit = \"deg\"`); {unit_fix}")
+            } else if ratio > 1.0 {
+                "psi barely moves for this yaw rate (a frozen heading?): check the psi column"
+                    .to_string()
             } else {
-                "psi looks like degrees (`unit = \"deg\"`)"
+                "yaw_rate barely moves for this heading (no gyro?): check the yaw_rate column"
+                    .to_string()
             };
             return Err(LogError::Units {
                 path: path.to_path_buf(),
                 message: format!(
                     "the yaw rate integrated over t turns {rate_rad:.4e} rad while the \
-                     heading psi turns {turned_rad:.4e} rad ({} times as far): {which}; give a \
-                     column map (--columns map.toml) with that unit (see \
-                     data/columns/README.md)",
+                     heading psi turns {turned_rad:.4e} rad ({} times as far): {which}",
                     show_ratio(ratio)
                 ),
             });
@@ -1318,6 +1327,13 @@ pub(crate) mod tests {
         }
         let e = check_units(p, &l.state).unwrap_err().to_string();
         assert!(e.contains("psi looks like degrees"), "{e}");
+        // A yaw rate of zero throughout is not called a unit problem.
+        let mut l = log.clone();
+        for st in &mut l.state {
+            st.yaw_rate = 0.0;
+        }
+        let e = check_units(p, &l.state).unwrap_err().to_string();
+        assert!(e.contains("yaw_rate barely moves"), "{e}");
         // A car standing still (or barely moving) is not judged.
         let mut l = log.clone();
         for st in &mut l.state {

@@ -163,6 +163,11 @@ impl ColumnMap {
         }
         let core = super::table::LapTable::core_column_names();
         if let Some(name) = map.extra.keys().find(|n| core.contains(&n.as_str())) {
+            if REQUIRED.contains(&name.as_str()) || OPTIONAL.contains(&name.as_str()) {
+                return Err(bad(format!(
+                    "[extra] `{name}` is a LOG_FORMAT signal: map it under [signals]"
+                )));
+            }
             return Err(bad(format!(
                 "[extra] `{name}` is a column the lap table already has ({}): give the extra \
                  column another name",

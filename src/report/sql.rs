@@ -91,7 +91,7 @@ pub fn read_table(path: &Path) -> Result<DataFrame, SqlError> {
 
 /// The first word of `sql` after `--` and `/* */` comments.
 fn first_word(sql: &str) -> String {
-    let mut rest = sql.trim_start();
+    let mut rest = sql.trim_start_matches('\u{feff}').trim_start();
     loop {
         if let Some(r) = rest.strip_prefix("--") {
             rest = r.split_once('\n').map_or("", |(_, b)| b).trim_start();
@@ -101,10 +101,12 @@ fn first_word(sql: &str) -> String {
             break;
         }
     }
-    rest.split(|c: char| c.is_whitespace() || c == ';')
-        .next()
-        .unwrap_or("")
-        .to_string()
+    if rest.starts_with('(') {
+        return "(".into();
+    }
+    rest.chars()
+        .take_while(|c| c.is_ascii_alphabetic())
+        .collect()
 }
 
 /// Runs `sql` (read from `sql_path`, which names it in errors) over the named tables.
@@ -113,6 +115,7 @@ pub fn run_query(
     sql: &str,
     tables: &[(String, PathBuf)],
 ) -> Result<DataFrame, SqlError> {
+    let sql = sql.trim_start_matches('\u{feff}');
     let first = first_word(sql);
     if !(first.eq_ignore_ascii_case("select")
         || first.eq_ignore_ascii_case("with")
@@ -246,6 +249,13 @@ mod tests {
                 matches!(&e, SqlError::NotAQuery { found, .. } if found == word),
                 "{sql}: {e}"
             );
+        }
+        for ok in [
+            "\u{feff}SELECT * FROM laps",
+            "select*from laps",
+            "(SELECT lap FROM laps)",
+        ] {
+            assert!(run_query(Path::new("q.sql"), ok, &tables).is_ok(), "{ok}");
         }
         let with = "/* x */ WITH f AS (SELECT vx FROM laps) SELECT COUNT(*) AS n FROM f";
         assert_eq!(

@@ -119,19 +119,19 @@ pub(super) fn validate_raw(
         });
     }
     if let Some(z) = &clean.z_m {
-        // The climb over at least 10 m of track, so that survey noise on close points does
-        // not count as grade.
+        // The climb over at least 50 m of track, so that survey noise (GPS altitude: a metre
+        // or so) does not count as grade; the builder smooths z over 15 m anyway.
         let mut j = 0;
         let mut run = 0.0;
         for i in 0..n {
             if i > 0 {
                 run -= (clean.x_m[i] - clean.x_m[i - 1]).hypot(clean.y_m[i] - clean.y_m[i - 1]);
             }
-            while run < 10.0 && j + 1 < n {
+            while run < 50.0 && j + 1 < n {
                 run += (clean.x_m[j + 1] - clean.x_m[j]).hypot(clean.y_m[j + 1] - clean.y_m[j]);
                 j += 1;
             }
-            if j <= i || run < 10.0 {
+            if j <= i || run < 50.0 {
                 break;
             }
             let grade = (z[j] - z[i]) / run;
@@ -142,7 +142,7 @@ pub(super) fn validate_raw(
                     message: format!(
                         "z_m climbs {:.1} m over {run:.1} m of track (a {:.0} % grade, beyond \
                          {:.0} %; the steepest circuits climb about 18 %): z_m is in metres, \
-                         like x_m and y_m",
+                         like x_m and y_m (or a jump in the survey: smooth the heights)",
                         z[j] - z[i],
                         100.0 * grade.abs(),
                         100.0 * MAX_GRADE

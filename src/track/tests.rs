@@ -347,6 +347,13 @@ fn bad_tracks_are_refused_with_clear_errors() {
             .collect(),
     );
     assert!(build(&hilly).is_ok());
+    // Heights with a metre of survey noise on every point pass.
+    hilly.z_m = Some(
+        (0..250)
+            .map(|i| if i % 2 == 0 { 1.0 } else { -1.0 })
+            .collect(),
+    );
+    assert!(build(&hilly).is_ok());
     // A 45 deg ramp.
     hilly.z_m = Some(
         (0..250)
