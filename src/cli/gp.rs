@@ -79,6 +79,10 @@ pub struct FitArgs {
     /// starts (`--restarts` is then unused), as the experiment refits lap by lap.
     #[arg(long)]
     pub warm_from: Option<PathBuf>,
+    /// Worker threads [default: all cores]; 1 makes the fit bitwise reproducible (parallel
+    /// float sums differ in the last bits between runs).
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Print a JSON summary on stdout.
     #[arg(long)]
     pub json: bool,
@@ -124,7 +128,14 @@ pub struct PredictArgs {
 /// Runs `pitwall gp ...`.
 pub fn run(args: Args) -> anyhow::Result<Outcome> {
     match args.command {
-        GpCommand::Fit(a) => fit(a),
+        GpCommand::Fit(a) => match a.threads {
+            None => fit(a),
+            Some(n) => rayon::ThreadPoolBuilder::new()
+                .num_threads(n)
+                .build()
+                .map_err(|e| anyhow::anyhow!("--threads {n}: {e}"))?
+                .install(|| fit(a)),
+        },
         GpCommand::Validate(a) => validate(a),
         GpCommand::Predict(a) => predict(a),
     }

@@ -54,6 +54,20 @@ pub struct Args {
 
 /// Runs `pitwall ingest`.
 pub fn run(args: Args) -> anyhow::Result<super::Outcome> {
+    // The same log twice would append its laps twice (the table looks like more data).
+    let canon: Vec<Option<PathBuf>> = args.logs.iter().map(|p| p.canonicalize().ok()).collect();
+    for (i, c) in canon.iter().enumerate() {
+        if let Some(c) = c
+            && let Some(j) = canon[..i].iter().position(|o| o.as_ref() == Some(c))
+        {
+            anyhow::bail!(
+                "{}: this log is given twice (also as {}): each log is read once; drop the \
+                 repeat",
+                args.logs[i].display(),
+                args.logs[j].display()
+            );
+        }
+    }
     let summary_path = table::summary_path(&args.out);
     {
         let mut ins: Vec<&std::path::Path> = args.logs.iter().map(PathBuf::as_path).collect();

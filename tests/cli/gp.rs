@@ -62,6 +62,18 @@ fn dir() -> (tempfile::TempDir, PathBuf) {
     (d, p)
 }
 
+/// Removes every wall-clock timing (`seconds`, `*_seconds`) from a JSON value.
+fn drop_timings(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Object(m) => {
+            m.retain(|k, _| !(k == "seconds" || k.ends_with("_seconds")));
+            m.values_mut().for_each(drop_timings);
+        }
+        serde_json::Value::Array(a) => a.iter_mut().for_each(drop_timings),
+        _ => {}
+    }
+}
+
 #[test]
 fn fit_validate_predict_on_csv_tables() {
     let (_keep, d) = dir();
@@ -98,6 +110,35 @@ fn fit_validate_predict_on_csv_tables() {
         serde_json::from_str(&std::fs::read_to_string(d.join("m.gp")).unwrap()).unwrap();
     assert_eq!(model["header"]["schema"], "pitwall.gp.model");
     assert_eq!(model["header"]["inputs"][0]["path"], "train.csv");
+    // With one worker thread two fits are bitwise the same (everything but the header's
+    // creation time and the wall-clock timings).
+    let one_thread = |out: &str| {
+        json(&pitwall(
+            &d,
+            &[
+                "gp",
+                "fit",
+                "train.csv",
+                "--features",
+                "vy,yaw_rate,steer",
+                "--outputs",
+                "y1,y2",
+                "--out",
+                out,
+                "--restarts",
+                "1",
+                "--threads",
+                "1",
+                "--json",
+            ],
+        ));
+        let mut m: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(d.join(out)).unwrap()).unwrap();
+        m.as_object_mut().unwrap().remove("header");
+        drop_timings(&mut m);
+        m
+    };
+    assert_eq!(one_thread("t1.gp"), one_thread("t2.gp"));
 
     let val = json(&pitwall(
         &d,

@@ -253,6 +253,16 @@ fn queries_run_over_the_lap_table() {
     let r = run(&["ingest", s(&mcap), "--out", s(&mcap)]);
     assert_eq!(r.code, 2);
     assert!(r.stderr.contains("also an input"), "{}", r.stderr);
+    // The same log twice would double its laps: refused.
+    let r = run(&[
+        "ingest",
+        s(&mcap),
+        s(&mcap),
+        "--out",
+        s(&dir.path().join("twice.parquet")),
+    ]);
+    assert_eq!(r.code, 2);
+    assert!(r.stderr.contains("given twice"), "{}", r.stderr);
     // A lap table named .csv would be Parquet bytes the next stage reads as CSV: refused.
     let as_csv = dir.path().join("laps.csv");
     let r = run(&["ingest", s(&mcap), "--out", s(&as_csv)]);
