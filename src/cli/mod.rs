@@ -103,9 +103,10 @@ pub fn check_outputs(inputs: &[&Path], outputs: &[Out<'_>]) -> anyhow::Result<()
             );
         }
         if matches!(o, Out::Parquet(_))
-            && !path
-                .extension()
-                .is_some_and(|e| e.eq_ignore_ascii_case("parquet") || e.eq_ignore_ascii_case("pq"))
+            && !matches!(
+                pitwall::artefact::extension_lower(path).as_str(),
+                "parquet" | "pq"
+            )
         {
             anyhow::bail!(
                 "{}: this output is written as Parquet, and the stages after this one choose \

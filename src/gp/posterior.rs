@@ -157,6 +157,9 @@ const CG_FALLBACK_MAX_N: usize = 16_384;
 /// A relative residual above this leaves a posterior mean with no accuracy at all.
 const CG_USELESS_REL: f64 = 0.1;
 
+/// Weights, jitter added and the kept dense factor of an exact (Cholesky) solve.
+type ExactSolve = (Vec<f64>, f64, Option<Vec<f64>>);
+
 /// The solver `auto` resolves to for `n` points.
 pub(crate) fn resolve_solver(config: &GpConfig, n: usize) -> Solver {
     match config.solver {
@@ -201,6 +204,13 @@ pub(crate) fn condition(
         config.lowrank_max_rank,
     );
 
+    // The exact solve: the Cholesky solver's, and CG's fallback.
+    let exact = || -> Result<ExactSolve, GpError> {
+        let (l, jitter) = cholesky_with_jitter(&xs, sf2, sn2, &config.jitter, par, name)?;
+        let mut alpha = y.to_vec();
+        solve_llt_in_place(&l, n, &mut alpha, par);
+        Ok((alpha, jitter, config.keep_dense_factor.then_some(l)))
+    };
     let mut solver = solver;
     let (alpha, jitter, dense_factor, cg_report) = match solver {
         Solver::Cholesky | Solver::Auto => {
@@ -212,10 +222,8 @@ pub(crate) fn condition(
                     limit_gib: config.max_dense_gib,
                 });
             }
-            let (l, jitter) = cholesky_with_jitter(&xs, sf2, sn2, &config.jitter, par, name)?;
-            let mut alpha = y.to_vec();
-            solve_llt_in_place(&l, n, &mut alpha, par);
-            (alpha, jitter, config.keep_dense_factor.then_some(l), None)
+            let (alpha, jitter, factor) = exact()?;
+            (alpha, jitter, factor, None)
         }
         Solver::Cg => {
             let jitter = 0.0;
@@ -254,15 +262,8 @@ pub(crate) fn condition(
                     out.report.iterations, out.report.relative_residual, config.cg_tol_rel
                 ));
                 solver = Solver::Cholesky;
-                let (l, jitter) = cholesky_with_jitter(&xs, sf2, sn2, &config.jitter, par, name)?;
-                let mut alpha = y.to_vec();
-                solve_llt_in_place(&l, n, &mut alpha, par);
-                (
-                    alpha,
-                    jitter,
-                    config.keep_dense_factor.then_some(l),
-                    Some(out.report),
-                )
+                let (alpha, jitter, factor) = exact()?;
+                (alpha, jitter, factor, Some(out.report))
             } else {
                 if !out.report.converged && rel > CG_USELESS_REL {
                     return Err(GpError::CgFailed {

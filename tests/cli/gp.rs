@@ -79,9 +79,9 @@ fn fit_validate_predict_on_csv_tables() {
     let (_keep, d) = dir();
     write_table(&d.join("train.csv"), 300, 1, None, "");
     write_table(&d.join("test.csv"), 200, 2, None, "");
-    let fit = json(&pitwall(
-        &d,
-        &[
+    // The fit of this test; `extra` adds flags.
+    let fit_into = |out: &str, extra: &[&str]| {
+        let mut args = vec![
             "gp",
             "fit",
             "train.csv",
@@ -90,12 +90,15 @@ fn fit_validate_predict_on_csv_tables() {
             "--outputs",
             "y1,y2",
             "--out",
-            "m.gp",
+            out,
             "--restarts",
             "1",
             "--json",
-        ],
-    ));
+        ];
+        args.extend_from_slice(extra);
+        json(&pitwall(&d, &args))
+    };
+    let fit = fit_into("m.gp", &[]);
     assert_eq!(fit["n_train"], 300);
     for key in ["fit_seconds", "log_marginal_likelihood", "hyperparameters"] {
         assert!(!fit[key].is_null(), "missing {key}: {fit}");
@@ -113,25 +116,7 @@ fn fit_validate_predict_on_csv_tables() {
     // With one worker thread two fits are bitwise the same (everything but the header's
     // creation time and the wall-clock timings).
     let one_thread = |out: &str| {
-        json(&pitwall(
-            &d,
-            &[
-                "gp",
-                "fit",
-                "train.csv",
-                "--features",
-                "vy,yaw_rate,steer",
-                "--outputs",
-                "y1,y2",
-                "--out",
-                out,
-                "--restarts",
-                "1",
-                "--threads",
-                "1",
-                "--json",
-            ],
-        ));
+        fit_into(out, &["--threads", "1"]);
         let mut m: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(d.join(out)).unwrap()).unwrap();
         m.as_object_mut().unwrap().remove("header");
