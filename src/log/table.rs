@@ -226,14 +226,18 @@ impl LapTable {
         ]
     }
 
-    /// The names of the lap table's own columns (an extra column may not take one).
-    pub fn core_column_names() -> Vec<&'static str> {
-        let t = LapTable::default();
-        let mut names: Vec<&'static str> = t.f64_cols().iter().map(|(n, _)| *n).collect();
-        names.extend(["pedal", "ax", "ay", "lap", "lap_complete", "lap_time_s"]);
-        names.extend(t.track_cols().iter().map(|(n, _)| *n));
-        names.push("source_file");
-        names
+    /// The names of the lap table's own columns (an extra column may not take one), read off
+    /// [`LapTable::to_dataframe`] so that the two cannot drift apart.
+    pub fn core_column_names() -> Vec<String> {
+        LapTable::default()
+            .to_dataframe()
+            .map(|df| {
+                df.get_column_names()
+                    .iter()
+                    .map(|c| c.to_string())
+                    .collect()
+            })
+            .unwrap_or_default()
     }
 
     /// The table as a polars DataFrame (column order as in the `log` module docs).

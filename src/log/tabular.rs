@@ -162,7 +162,7 @@ impl ColumnMap {
             }
         }
         let core = super::table::LapTable::core_column_names();
-        if let Some(name) = map.extra.keys().find(|n| core.contains(&n.as_str())) {
+        if let Some(name) = map.extra.keys().find(|n| core.contains(n)) {
             if REQUIRED.contains(&name.as_str()) || OPTIONAL.contains(&name.as_str()) {
                 return Err(bad(format!(
                     "[extra] `{name}` is a LOG_FORMAT signal: map it under [signals]"
@@ -658,7 +658,7 @@ fn frame_to_log(
                 .column(name)
                 .map(|c| c.dtype().is_primitive_numeric())
                 .unwrap_or(false);
-            if !taken && numeric && core.contains(&name) {
+            if !taken && numeric && core.iter().any(|c| c == name) {
                 ctx.warnings.push(format!(
                     "{}: column `{name}` is not passed through: the lap table computes its own \
                      `{name}`; a column map can keep it under another name ([extra] \
